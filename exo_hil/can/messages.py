@@ -1,0 +1,199 @@
+"""Typed messages of the exo-hil drive protocol, in SI units.
+
+These frozen dataclasses are the vocabulary shared by the controller side and the
+drive firmware emulator. :mod:`exo_hil.can.codec` turns them into ``can.Message``
+frames and back, using the DBC (``dbc/exo.dbc`` for CAN FD, ``dbc/exo_classic.dbc``
+for classic CAN) as the single source of truth for ids, layouts, scaling and ranges.
+
+Identifier plan (11-bit ids, lower id wins arbitration; CANopen-like):
+
+==========  ============================  =========================================
+id          message                       notes
+==========  ============================  =========================================
+0x000       ``EStop``                      broadcast, highest priority
+0x080       ``Sync``                       starts each control cycle
+0x080+node  ``Emergency``                  sent once when a fault occurs
+0x100..     ``TorqueCommand``              FD: one frame, 8 slots; classic: 4 frames
+                                           of 2 slots (0x100..0x103)
+0x180+node  ``DriveStatus``                sent by each drive on every SYNC
+0x580+node  ``ParamResponse``              drive -> master
+0x600+node  ``ParamRequest``               master -> drive
+0x700+node  ``Heartbeat``                  cyclic, 100 ms
+==========  ============================  =========================================
+
+Every message carries an E2E alive ``counter`` (the codec computes the CRC, which is
+not a field here). Node ids are 1..8.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+MAX_NODES = 8
+
+
+class ControlWord(enum.IntEnum):
+    """Per-joint request in a torque command slot (CiA 402 controlword, reduced)."""
+
+    DISABLE = 0  #: any non-fault state -> DISABLED (torque off)
+    READY = 1  #: DISABLED -> READY ("shutdown" in CiA 402)
+    ENABLE = 2  #: READY or QUICK_STOP(after stop) -> ENABLED; apply the torque
+    QUICK_STOP = 3  #: ENABLED -> QUICK_STOP (ramp torque to zero, hold disabled)
+    FAULT_RESET = 4  #: FAULT -> DISABLED, honoured only when the cause is gone
+
+
+class DriveState(enum.IntEnum):
+    """Drive state reported in status and heartbeat (CiA 402 statusword, reduced)."""
+
+    DISABLED = 0  #: switch-on disabled; no torque
+    READY = 1  #: ready to switch on; no torque
+    ENABLED = 2  #: operation enabled, cyclic synchronous torque
+    QUICK_STOP = 3  #: quick stop active: torque ramps to zero, then held at zero
+    FAULT = 4  #: fault (latched) -- safe stop done or in progress
+
+
+class FaultBits(enum.IntFlag):
+    """Latched fault causes (one bit each); reported in status and emergency frames."""
+
+    NONE = 0
+    WATCHDOG = 1 << 0  #: no valid command within the watchdog timeout
+    ESTOP = 1 << 1  #: emergency stop frame received
+    POSITION_LIMIT = 1 << 2  #: joint left its range-of-motion window
+    E2E = 1 << 3  #: burst of frames failing E2E checks
+    OVER_TORQUE = 1 << 4  #: internal torque plausibility failure
+    ENCODER = 1 << 5  #: encoder fault (stuck / implausible)
+    OVER_SPEED = 1 << 6  #: joint velocity above the drive's limit
+    INTERNAL = 1 << 7  #: anything else
+
+
+class StopReason(enum.IntEnum):
+    """Why an e-stop was requested."""
+
+    OPERATOR = 0
+    CONTROLLER_FAULT = 1
+    DRIVE_FAULT = 2
+    TIMEOUT = 3
+    TEST = 4
+
+
+class Param(enum.IntEnum):
+    """Drive parameters readable (and, when DISABLED, writable) over the bus."""
+
+    TORQUE_LIMIT_NM = 1  #: amplitude limit |u| <= value
+    RATE_LIMIT_NM_S = 2  #: slew limit |du/dt| <= value
+    WATCHDOG_TIMEOUT_S = 3  #: command watchdog timeout
+    ENCODER_CPR = 4  #: encoder counts per revolution
+    POSITION_MIN_RAD = 5  #: range-of-motion window, lower end
+    POSITION_MAX_RAD = 6  #: range-of-motion window, upper end
+    VELOCITY_LIMIT_RAD_S = 7  #: over-speed fault threshold
+    STOP_MODE = 8  #: 0 = STO (torque off at once), 1 = SS1 (ramp at the rate limit)
+    HEARTBEAT_PERIOD_S = 9  #: heartbeat period
+    DEFECTS = 10  #: defect-injection bit mask (0 on any healthy drive); read only
+
+
+class ParamStatus(enum.IntEnum):
+    """Outcome of a parameter request."""
+
+    OK = 0
+    UNKNOWN_PARAM = 1
+    READ_ONLY = 2  #: parameter is read-only, or writes refused while not DISABLED
+    OUT_OF_RANGE = 3
+
+
+@dataclass(frozen=True, slots=True)
+class EStop:
+    """Emergency stop broadcast: every drive goes to its safe stop within one cycle."""
+
+    reason: StopReason
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class Sync:
+    """Start of a control cycle: drives sample, reply with status, apply the command
+    received since the previous SYNC."""
+
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueSetpoint:
+    """One joint's slot in a torque command."""
+
+    node: int
+    torque_nm: float
+    control: ControlWord
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueCommand:
+    """Torque setpoints for a group of joints.
+
+    On CAN FD one frame carries all eight slots; on classic CAN a frame carries two
+    (nodes 1-2, 3-4, 5-6, 7-8), each frame with its own counter. ``setpoints`` holds
+    exactly the slots of the frame(s) it stands for, in node order.
+    """
+
+    counter: int
+    setpoints: tuple[TorqueSetpoint, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class DriveStatus:
+    """A drive's state, sampled on SYNC."""
+
+    node: int
+    position_rad: float
+    velocity_rad_s: float
+    torque_nm: float  #: torque setpoint applied since the last SYNC (after clamping)
+    state: DriveState
+    faults: FaultBits
+    command_counter: int  #: E2E counter of the command frame last applied
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """Cyclic sign of life of a drive."""
+
+    node: int
+    state: DriveState
+    defects: int  #: defect-injection mask; non-zero means "this drive is broken on purpose"
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class Emergency:
+    """Sent once when a drive enters FAULT (or a new fault bit latches)."""
+
+    node: int
+    faults: FaultBits
+    state: DriveState
+    error_code: int  #: vendor-specific detail, 0 if none
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class ParamRequest:
+    """Read (``write=False``) or write a drive parameter."""
+
+    node: int
+    param: Param
+    write: bool
+    value: float
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class ParamResponse:
+    """A drive's answer to a :class:`ParamRequest` (echoes the parameter)."""
+
+    node: int
+    param: Param
+    status: ParamStatus
+    value: float
+    counter: int
+
+
+Message = EStop | Sync | TorqueCommand | DriveStatus | Heartbeat | Emergency | ParamRequest | ParamResponse

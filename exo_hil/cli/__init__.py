@@ -1,0 +1,1 @@
+"""The ``exo-hil`` command line."""

@@ -1,0 +1,1 @@
+"""Control library (placeholder module docstring; filled by the control issue)."""

@@ -1,0 +1,68 @@
+"""The one exception tree of exo-hil.
+
+Every error raised on purpose by exo-hil derives from :class:`ExoHilError`. Where a
+built-in exception fits, the class inherits it too, so callers may catch either
+(``except ConfigError`` or ``except ValueError``). Messages say what was expected and
+what was found, naming the key, signal or node and its unit.
+"""
+
+from __future__ import annotations
+
+
+class ExoHilError(Exception):
+    """Root of every exo-hil error."""
+
+    #: Process exit code the CLI uses for this class of error.
+    exit_code: int = 1
+
+
+class UsageError(ExoHilError, ValueError):
+    """A command line or API call that cannot be carried out as asked."""
+
+    exit_code = 2
+
+
+class ConfigError(ExoHilError, ValueError):
+    """A configuration file or value that is missing, malformed or out of range."""
+
+    exit_code = 2
+
+
+class ConfigFileError(ConfigError, OSError):
+    """A configuration file that cannot be found or read."""
+
+
+class ControlError(ExoHilError, ValueError):
+    """Bad input to a controller (wrong shape, NaN) or a failed control step."""
+
+
+class SolverError(ControlError, ArithmeticError):
+    """A QP backend that failed to produce a usable solution."""
+
+
+class CanLayerError(ExoHilError):
+    """Errors of the CAN layer: DBC, codec, bus."""
+
+
+class DbcError(CanLayerError, ValueError):
+    """A DBC file that is missing, malformed or fails the lint."""
+
+
+class FrameError(CanLayerError, ValueError):
+    """A CAN frame that fails a check on decoding; subclasses say which check."""
+
+
+class BusError(CanLayerError, OSError):
+    """A bus that cannot be opened or has failed."""
+
+
+class FirmwareError(ExoHilError):
+    """Errors of the virtual exoskeleton (model, plant, drive emulator)."""
+
+
+class SessionError(ExoHilError, RuntimeError):
+    """A HIL session that could not start or had to stop."""
+
+
+class LogFileError(ExoHilError, OSError):
+    """A session log that cannot be read or written."""
