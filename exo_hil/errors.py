@@ -32,6 +32,29 @@ class ConfigFileError(ConfigError, OSError):
     """A configuration file that cannot be found or read."""
 
 
+class ConfigSyntaxError(ConfigError):
+    """A configuration file that is not valid TOML."""
+
+
+class UnknownKeyError(ConfigError, KeyError):
+    """A configuration key that the schema does not know."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class ConfigTypeError(ConfigError, TypeError):
+    """A configuration value of the wrong type."""
+
+
+class ConfigRangeError(ConfigError):
+    """A configuration value outside its allowed range or set of choices."""
+
+
+class MissingValueError(ConfigError):
+    """A required configuration value that is not given."""
+
+
 class ControlError(ExoHilError, ValueError):
     """Bad input to a controller (wrong shape, NaN) or a failed control step."""
 

@@ -1,0 +1,203 @@
+"""The configuration schema: one frozen dataclass per TOML section.
+
+Every key of a shipped or user config file maps to a field here (unknown keys are
+errors). Ranges are declared with :func:`~exo_hil.config.fields.setting`. The
+virtual exoskeleton's sections (``drives``, ``plant``, ``patient``) are declared next
+to the code that uses them, in :mod:`firmware_sim.params`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from exo_hil.config.fields import per_joint, setting
+from firmware_sim.params import DriveParams, PatientParams, PlantParams
+
+CONTROLLERS = ("mfacc", "mfac", "observer-mfac", "asmc")
+QP_BACKENDS = ("hildreth", "piqp", "clip", "auto")
+CLOCKS = ("lockstep", "realtime")
+SIM_MODES = ("process", "inprocess", "none")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Which joints are driven, and their drives' node ids."""
+
+    joints: tuple[str, ...] = setting(
+        (
+            "shoulder_flexion",
+            "shoulder_abduction",
+            "elbow_flexion",
+            "forearm_pronation",
+            "wrist_flexion",
+        ),
+        "joint names, proximal to distal (n = their number)",
+    )
+    node_ids: tuple[int, ...] = setting((1, 2, 3, 4, 5), "CAN node id of each joint's drive")
+    start_pose_rad: tuple[float, ...] = per_joint(0.0, "pose the session moves to before the run")
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.joints)
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Control period and session length."""
+
+    period_s: float = setting(0.001, "control period T", gt=0, le=0.1)
+    duration_s: float = setting(20.0, "length of the trajectory run", gt=0, le=3600)
+    clock: str = setting("lockstep", "lockstep (deterministic) or realtime", choices=CLOCKS)
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Safety limits the controller must keep (eq. 11); drives must be at least as tight."""
+
+    torque_max_nm: tuple[float, ...] = per_joint(10.0, "U_max", gt=0, le=500)
+    torque_min_nm: tuple[float, ...] = per_joint(-10.0, "U_min", lt=0, ge=-500)
+    rate_max_nm_s: tuple[float, ...] = per_joint(20.0, "Δu_max / T", gt=0)
+    rate_min_nm_s: tuple[float, ...] = per_joint(-20.0, "Δu_min / T", lt=0)
+
+
+@dataclass(frozen=True)
+class MfaccConfig:
+    """FFDL-MFACC parameters (paper Table 1)."""
+
+    rho: float = setting(1.0, "step factor ρ", gt=0, le=1)
+    theta: float = setting(1.0, "estimator step ϑ", gt=0, le=2)
+    zeta: float = setting(0.1, "estimator regularisation ζ", gt=0)
+    lam: float = setting(0.6, "control weight λ", gt=0)
+    b: float = setting(1e-5, "PPJM reset threshold b", ge=0)
+    gamma: tuple[float, ...] = per_joint((255.0, 105.0, 51.0, 3.0, 6.0), "weighting Γ", gt=0)
+    psi1_0: float = setting(1.0, "ψ̂1(1) = psi1_0 · I")
+    psi2_0: float = setting(1.0, "ψ̂2(1) = psi2_0 · I")
+    hildreth_iter_max: int = setting(20, "Hildreth sweeps", ge=1, le=10000)
+    hildreth_eps0: float = setting(0.01, "Hildreth stopping tolerance ε0", gt=0)
+
+
+@dataclass(frozen=True)
+class MfacConfig:
+    """Classic FFDL-MFAC, eq. (13), limits by clipping."""
+
+    rho: float = setting(1.0, "step factor ρ", gt=0, le=1)
+    theta: float = setting(1.0, "estimator step ϑ", gt=0, le=2)
+    zeta: float = setting(0.1, "estimator regularisation ζ", gt=0)
+    lam: float = setting(0.6, "control weight λ", gt=0)
+    b: float = setting(1e-5, "PPJM reset threshold b", ge=0)
+
+
+@dataclass(frozen=True)
+class ObserverMfacConfig:
+    """Adaptive-observer MFAC (paper §4.1, its ref. [34])."""
+
+    rho: float = setting(1.0, "step factor ρ", gt=0, le=1)
+    theta: float = setting(1.0, "estimator step ϑ", gt=0, le=2)
+    zeta: float = setting(0.1, "estimator regularisation ζ", gt=0)
+    lam: float = setting(0.6, "control weight λ", gt=0)
+    observer_gain: float = setting(0.9, "observer gain K (K = k·I)", gt=0, lt=2)
+    eta: float = setting(0.02, "increment cap η", gt=0)
+
+
+@dataclass(frozen=True)
+class AsmcConfig:
+    """Slotine–Li adaptive sliding-mode control (paper ref. [38])."""
+
+    kd: float = setting(5.0, "K_D = kd·I", gt=0)
+    lam: float = setting(2.0, "Λ = lam·I", gt=0)
+    gamma_a: float = setting(20.0, "Γ_a = gamma_a·I", gt=0)
+    model_error: float = setting(
+        0.2, "relative error of the nominal model's inertial parameters", ge=0, lt=1
+    )
+    model_seed: int = setting(7, "seed of the nominal model's parameter errors", ge=0)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Which controller runs, and the parameters of each."""
+
+    name: str = setting("mfacc", "controller", choices=CONTROLLERS)
+    qp: str = setting("hildreth", "QP backend of FFDL-MFACC", choices=QP_BACKENDS)
+    mfacc: MfaccConfig = field(default_factory=MfaccConfig)
+    mfac: MfacConfig = field(default_factory=MfacConfig)
+    observer_mfac: ObserverMfacConfig = field(default_factory=ObserverMfacConfig)
+    asmc: AsmcConfig = field(default_factory=AsmcConfig)
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """Patient-safety envelope in the QP (spec §7): soft velocity and range limits."""
+
+    enabled: bool = setting(False, "add the envelope constraints to the QP")
+    velocity_max_rad_s: tuple[float, ...] = per_joint(2.0, "|q̇| limit", gt=0)
+    position_min_rad: tuple[float, ...] = per_joint(-1.4, "range of motion, lower end")
+    position_max_rad: tuple[float, ...] = per_joint(2.4, "range of motion, upper end")
+    penalty: float = setting(1e6, "weight of the slack", gt=0)
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Desired joint velocities y_d,i(t) = c_i (1 − cos(2π t / P_i)) (spec §6)."""
+
+    kind: str = setting("paper", "trajectory shape", choices=("paper",))
+    amplitude_rad_s: tuple[float, ...] = per_joint(
+        (0.1308996938995747, 0.39269908169872414, 0.2617993877991494, 0.2617993877991494,
+         0.7853981633974483),
+        "c_i = (π/24, π/8, π/12, π/12, π/4)",
+    )
+    period_s: tuple[float, ...] = per_joint((6.0, 5.0, 4.0, 3.0, 2.0), "P_i", gt=0)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """The CAN bus."""
+
+    channel: str = setting("vcan0", "bus channel")
+    interface: str = setting("auto", "python-can interface, or auto (SocketCAN, else exovcan)")
+    dbc: str = setting("exo.dbc", "protocol: a shipped DBC name or a path")
+    bitrate: int = setting(1_000_000, "nominal bitrate", gt=0, le=1_000_000)
+    data_bitrate: int = setting(5_000_000, "CAN FD data bitrate", gt=0, le=12_000_000)
+    load_budget: float = setting(0.70, "bus-load budget (fraction)", gt=0, le=1)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """How the drive master runs a session."""
+
+    sim: str = setting("process", "virtual exoskeleton: process, inprocess or none", choices=SIM_MODES)
+    heartbeat_timeout_s: float = setting(5.0, "wait for every drive's heartbeat", gt=0)
+    status_timeout_s: float = setting(0.05, "longest wait for the statuses of one cycle", gt=0)
+    e2e_error_burst: int = setting(10, "E2E errors in a row that stop the session", ge=1)
+    start_move_s: float = setting(1.0, "time to move to the start pose", ge=0)
+    ramp_down_s: float = setting(0.6, "time to ramp the torque down at the end", ge=0)
+    seed: int = setting(0, "seed of every random source", ge=0)
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """The MCAP session log."""
+
+    dir: str = setting("runs", "folder of the default log path")
+    chunk_size: int = setting(65536, "MCAP chunk size in bytes", ge=1024, le=65536)
+    compression: str = setting("zstd", "chunk compression", choices=("zstd", "lz4", "none"))
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole exo-hil configuration."""
+
+    name: str = setting("custom", "name of this configuration")
+    description: str = setting("", "one line on what it is for")
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    bus: BusConfig = field(default_factory=BusConfig)
+    drives: DriveParams = field(default_factory=DriveParams)
+    plant: PlantParams = field(default_factory=PlantParams)
+    patient: PatientParams = field(default_factory=PatientParams)
+    session: SessionConfig = field(default_factory=SessionConfig)
+    log: LogConfig = field(default_factory=LogConfig)

@@ -1,0 +1,81 @@
+"""Parameters of the virtual exoskeleton: drives, plant, patient.
+
+These frozen dataclasses are the ``[drives]``, ``[plant]`` and ``[patient]`` sections
+of an exo-hil configuration file (see :mod:`exo_hil.config`). Per-joint fields hold a
+tuple with one value per joint once loaded (a scalar in the file is broadcast).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from exo_hil.config.fields import per_joint, setting
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """Settings of the emulated joint drives (one drive per joint)."""
+
+    torque_limit_nm: tuple[float, ...] = per_joint(10.0, "amplitude limit |u| of each drive", gt=0)
+    rate_limit_nm_s: tuple[float, ...] = per_joint(
+        20.0, "slew limit |du/dt| of each drive (0.02 N·m per 1 ms sample)", gt=0
+    )
+    watchdog_timeout_s: float = setting(0.02, "command watchdog timeout", gt=0, le=10)
+    stop_mode: str = setting(
+        "ss1", "safe stop: 'sto' torque off at once, 'ss1' ramp to 0 at the rate limit",
+        choices=("sto", "ss1"),
+    )
+    apply_at: str = setting(
+        "sync",
+        "when a command takes effect: 'sync' (CANopen: at the next SYNC) or 'receipt' (ideal)",
+        choices=("sync", "receipt"),
+    )
+    encoder_cpr: int = setting(131072, "encoder counts per revolution (17-bit)", ge=16)
+    encoder_noise_counts: float = setting(0.0, "encoder noise, standard deviation in counts", ge=0)
+    encoder_latency_samples: int = setting(0, "samples of delay on the encoder reading", ge=0, le=100)
+    velocity_filter_hz: float = setting(
+        250.0, "cut-off of the drive's first-order velocity filter (0 = raw difference)", ge=0
+    )
+    friction_coulomb_nm: tuple[float, ...] = per_joint(0.05, "Coulomb friction torque", ge=0)
+    friction_viscous_nm_s: tuple[float, ...] = per_joint(0.02, "viscous friction N·m·s/rad", ge=0)
+    torque_resolution_nm: float = setting(0.001, "quantization of the applied torque", ge=0)
+    position_min_rad: tuple[float, ...] = per_joint(-1.5, "range of motion, lower end")
+    position_max_rad: tuple[float, ...] = per_joint(2.5, "range of motion, upper end")
+    velocity_limit_rad_s: tuple[float, ...] = per_joint(6.0, "over-speed fault threshold", gt=0)
+    heartbeat_period_s: float = setting(0.1, "heartbeat period", gt=0, le=10)
+    e2e_error_burst: int = setting(
+        20, "consecutive frames failing E2E checks that latch an E2E fault (0 = never)", ge=0
+    )
+    defects: tuple[str, ...] = setting(
+        (), "defect injection for testing the tests (needs EXOHIL_ALLOW_DEFECTS=1)"
+    )
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The simulated exoskeleton and arm."""
+
+    body_mass_kg: float = setting(75.0, "patient body mass", gt=20, le=200)
+    body_height_m: float = setting(1.75, "patient body height", gt=1.0, le=2.3)
+    arm_support: float = setting(
+        0.0, "fraction of the arm's weight carried by a passive support (0..1)", ge=0, le=1
+    )
+    joint_damping_nm_s: tuple[float, ...] = per_joint(0.05, "mechanical joint damping", ge=0)
+    substeps: int = setting(1, "physics substeps per control period", ge=1, le=50)
+
+
+@dataclass(frozen=True)
+class PatientParams:
+    """The patient's arm: passive joint properties, spasticity, effort, payload."""
+
+    stiffness_nm_rad: tuple[float, ...] = per_joint(0.0, "passive joint stiffness", ge=0)
+    damping_nm_s_rad: tuple[float, ...] = per_joint(0.0, "passive joint damping", ge=0)
+    spasticity_nm_s_rad: tuple[float, ...] = per_joint(
+        0.0, "velocity-dependent resistance above the threshold", ge=0
+    )
+    spasticity_threshold_rad_s: float = setting(0.3, "velocity above which spasticity acts", ge=0)
+    effort_nm: tuple[float, ...] = per_joint(0.0, "amplitude of random voluntary effort", ge=0)
+    effort_bandwidth_hz: float = setting(0.5, "bandwidth of the voluntary effort", gt=0)
+    payload_nm: float = setting(0.0, "external payload torque (Example 2: 5 N·m)")
+    payload_joint: int = setting(1, "joint (1-based) the payload acts on", ge=1, le=8)
+    payload_start_s: float = setting(10.0, "time the payload starts", ge=0)
