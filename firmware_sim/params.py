@@ -22,7 +22,8 @@ class DriveParams:
     )
     watchdog_timeout_s: float = setting(0.02, "command watchdog timeout", gt=0, le=10)
     stop_mode: str = setting(
-        "ss1", "safe stop: 'sto' torque off at once, 'ss1' ramp to 0 at the rate limit",
+        "ss1",
+        "safe stop: 'sto' torque off at once, 'ss1' ramp to 0 at the rate limit",
         choices=("sto", "ss1"),
     )
     apply_at: str = setting(
@@ -32,7 +33,9 @@ class DriveParams:
     )
     encoder_cpr: int = setting(131072, "encoder counts per revolution (17-bit)", ge=16)
     encoder_noise_counts: float = setting(0.0, "encoder noise, standard deviation in counts", ge=0)
-    encoder_latency_samples: int = setting(0, "samples of delay on the encoder reading", ge=0, le=100)
+    encoder_latency_samples: int = setting(
+        0, "samples of delay on the encoder reading", ge=0, le=100
+    )
     velocity_filter_hz: float = setting(
         250.0, "cut-off of the drive's first-order velocity filter (0 = raw difference)", ge=0
     )

@@ -196,4 +196,13 @@ class ParamResponse:
     counter: int
 
 
-Message = EStop | Sync | TorqueCommand | DriveStatus | Heartbeat | Emergency | ParamRequest | ParamResponse
+Message = (
+    EStop
+    | Sync
+    | TorqueCommand
+    | DriveStatus
+    | Heartbeat
+    | Emergency
+    | ParamRequest
+    | ParamResponse
+)

@@ -16,11 +16,12 @@ from __future__ import annotations
 import dataclasses
 import importlib.resources
 import math
+import operator
 import os
 import sys
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -196,14 +197,13 @@ def _build(cls: type[Any], data: Any, label: str, section: str, n: int) -> Any:
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = f"[{section}] " if section else ""
-        raise UnknownKeyError(
-            f"{label}: {where}{unknown[0]}: unknown key; expected one of {', '.join(sorted(fields))}"
-        )
+        valid = ", ".join(sorted(fields))
+        raise UnknownKeyError(f"{label}: {where}{unknown[0]}: unknown key; expected one of {valid}")
     kwargs: dict[str, Any] = {}
     for name, fld in fields.items():
         hint = hints[name]
         sub = f"{section}.{name}" if section else name
-        if dataclasses.is_dataclass(hint):
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
             kwargs[name] = _build(hint, data.get(name, {}), label, sub, n)
             continue
         meta = fld.metadata
@@ -301,6 +301,14 @@ def _coerce_scalar(item: Any, value: Any, label: str, section: str, key: str, hi
     return value
 
 
+_COMPARE: dict[str, Callable[[float, float], bool]] = {
+    ">=": operator.ge,
+    ">": operator.gt,
+    "<=": operator.le,
+    "<": operator.lt,
+}
+
+
 def _check_range(meta: Mapping[str, Any], value: Any, label: str, section: str, key: str) -> None:
     values = value if isinstance(value, tuple) else (value,)
     choices = meta.get("choices")
@@ -312,13 +320,13 @@ def _check_range(meta: Mapping[str, Any], value: Any, label: str, section: str, 
             )
         if isinstance(v, bool) or not isinstance(v, int | float):
             continue
-        for op, bound, ok in (
-            (">=", meta.get("ge"), lambda a, b: a >= b),
-            (">", meta.get("gt"), lambda a, b: a > b),
-            ("<=", meta.get("le"), lambda a, b: a <= b),
-            ("<", meta.get("lt"), lambda a, b: a < b),
+        for op, bound in (
+            (">=", meta.get("ge")),
+            (">", meta.get("gt")),
+            ("<=", meta.get("le")),
+            ("<", meta.get("lt")),
         ):
-            if bound is not None and not ok(v, bound):
+            if bound is not None and not _COMPARE[op](v, bound):
                 raise ConfigRangeError(
                     f"{label}: {_where(section, key)}: expected a value {op} {bound}, found {v!r}"
                 )
@@ -339,11 +347,27 @@ def _check_cross_fields(cfg: Config, label: str) -> None:
             f"found {list(robot.node_ids)}"
         )
     pairs = (
-        ("limits", "torque_min_nm", cfg.limits.torque_min_nm, "torque_max_nm", cfg.limits.torque_max_nm),
-        ("envelope", "position_min_rad", cfg.envelope.position_min_rad, "position_max_rad",
-         cfg.envelope.position_max_rad),
-        ("drives", "position_min_rad", cfg.drives.position_min_rad, "position_max_rad",
-         cfg.drives.position_max_rad),
+        (
+            "limits",
+            "torque_min_nm",
+            cfg.limits.torque_min_nm,
+            "torque_max_nm",
+            cfg.limits.torque_max_nm,
+        ),
+        (
+            "envelope",
+            "position_min_rad",
+            cfg.envelope.position_min_rad,
+            "position_max_rad",
+            cfg.envelope.position_max_rad,
+        ),
+        (
+            "drives",
+            "position_min_rad",
+            cfg.drives.position_min_rad,
+            "position_max_rad",
+            cfg.drives.position_max_rad,
+        ),
     )
     for section, lo_key, lo, hi_key, hi in pairs:
         for i, (a, b) in enumerate(zip(lo, hi, strict=True)):

@@ -142,8 +142,13 @@ class TrajectoryConfig:
 
     kind: str = setting("paper", "trajectory shape", choices=("paper",))
     amplitude_rad_s: tuple[float, ...] = per_joint(
-        (0.1308996938995747, 0.39269908169872414, 0.2617993877991494, 0.2617993877991494,
-         0.7853981633974483),
+        (
+            0.1308996938995747,
+            0.39269908169872414,
+            0.2617993877991494,
+            0.2617993877991494,
+            0.7853981633974483,
+        ),
         "c_i = (π/24, π/8, π/12, π/12, π/4)",
     )
     period_s: tuple[float, ...] = per_joint((6.0, 5.0, 4.0, 3.0, 2.0), "P_i", gt=0)
@@ -165,7 +170,9 @@ class BusConfig:
 class SessionConfig:
     """How the drive master runs a session."""
 
-    sim: str = setting("process", "virtual exoskeleton: process, inprocess or none", choices=SIM_MODES)
+    sim: str = setting(
+        "process", "virtual exoskeleton: process, inprocess or none", choices=SIM_MODES
+    )
     heartbeat_timeout_s: float = setting(5.0, "wait for every drive's heartbeat", gt=0)
     status_timeout_s: float = setting(0.05, "longest wait for the statuses of one cycle", gt=0)
     e2e_error_burst: int = setting(10, "E2E errors in a row that stop the session", ge=1)

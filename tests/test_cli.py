@@ -1,0 +1,76 @@
+"""The command line: help, version, config show, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import tomllib
+from click.testing import CliRunner
+
+from exo_hil import __version__
+from exo_hil.cli.main import cli
+
+
+def test_help_lists_existing_commands_only() -> None:
+    result = CliRunner().invoke(cli, ["--help"])
+    assert result.exit_code == 0
+    assert "config" in result.stdout
+    assert "not implemented" not in result.stdout.lower()
+
+
+def test_version() -> None:
+    result = CliRunner().invoke(cli, ["--version"])
+    assert result.exit_code == 0
+    assert __version__ in result.stdout
+
+
+def test_config_show_prints_resolved_toml() -> None:
+    result = CliRunner().invoke(cli, ["config", "show", "--config", "example3"], env={})
+    assert result.exit_code == 0, result.stderr
+    data = tomllib.loads(result.stdout)
+    assert data["name"] == "example3"
+    assert data["controller"]["mfacc"]["gamma"] == [255.0, 105.0, 51.0, 3.0, 6.0]
+    assert data["drives"]["torque_limit_nm"] == [10.0] * 5
+
+
+def test_config_show_json_reflects_environment() -> None:
+    result = CliRunner().invoke(
+        cli, ["config", "show", "--json"], env={"EXOHIL_TIMING__DURATION_S": "2.5"}
+    )
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["timing"]["duration_s"] == 2.5
+
+
+def test_config_error_is_one_line_with_exit_code_2(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[limits]\ntorque_max_nm = -3\n")
+    result = CliRunner().invoke(cli, ["config", "show", "--config", str(path)])
+    assert result.exit_code == 2
+    assert result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("exo-hil: error: ")
+    assert "torque_max_nm" in lines[0]
+    assert "Traceback" not in result.stderr
+
+
+def test_debug_shows_the_traceback(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[timing]\nperiod_s = 0\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "exo_hil", "--debug", "config", "show", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode != 0
+    assert "Traceback" in proc.stderr
+    assert "ConfigRangeError" in proc.stderr
+
+
+def test_unknown_command_is_a_usage_error() -> None:
+    result = CliRunner().invoke(cli, ["frobnicate"])
+    assert result.exit_code == 2
