@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from exo_hil.errors import ControlError
 
 FloatArray = NDArray[np.float64]
+_F64 = np.dtype(np.float64)
 
 
 def vector(value: ArrayLike, n: int, name: str) -> FloatArray:
@@ -23,10 +24,12 @@ def vector(value: ArrayLike, n: int, name: str) -> FloatArray:
     ``asarray`` and one dot product; the dot product is non-finite whenever an entry
     is NaN/inf (or so large that its square overflows, which is rejected too).
     """
-    arr = np.asarray(value, dtype=np.float64)
+    arr = value if type(value) is np.ndarray else np.asarray(value, dtype=np.float64)
+    if arr.dtype is not _F64:
+        arr = np.asarray(arr, dtype=np.float64)
     if arr.shape != (n,):
         raise ControlError(f"expected {name} of shape ({n},), got shape {arr.shape}")
-    if not math.isfinite(float(arr @ arr)):
+    if not math.isfinite(arr.dot(arr)):
         bad = [i for i, v in enumerate(arr.tolist()) if not math.isfinite(v)]
         if bad:
             raise ControlError(f"expected finite {name}, got NaN/inf at index {bad}: {arr}")

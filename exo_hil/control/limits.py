@@ -72,9 +72,7 @@ def increment_box(limits: ActuatorLimits, u_prev: FloatArray) -> tuple[FloatArra
     return lb, ub
 
 
-def project_command(
-    limits: ActuatorLimits, u_prev: FloatArray, u_cmd: FloatArray
-) -> FloatArray:
+def project_command(limits: ActuatorLimits, u_prev: FloatArray, u_cmd: FloatArray) -> FloatArray:
     """Project a torque command into the hard actuator box, spec §4.
 
     Clip to the amplitude range first, then to the rate range around ``u_prev``:

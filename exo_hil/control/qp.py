@@ -230,15 +230,28 @@ class PiqpSolver:
     Parameters
     ----------
     eps_abs, eps_rel : float
-        piqp's termination tolerances (tighter than piqp's defaults so that it agrees
-        with the closed form to ~1e-10 on the paper's problem).
+        piqp's residual tolerances; the duality-gap tolerances are set to the same
+        values (piqp's defaults, 1e-8 and 1e-9, leave errors of ~1e-7 in x; these
+        make it agree with the closed form to ~1e-10 on the paper's problem).
     max_iter : int
         piqp's iteration cap.
+    polish : bool
+        After a solved status, re-solve the KKT system on the constraints the
+        interior point left (numerically) tight and keep that point if it is
+        feasible and its multipliers are >= 0: the exact vertex instead of an
+        interior approximation (errors ~1e-7 -> ~1e-15). One small dense solve.
     """
 
     name = "piqp"
 
-    def __init__(self, eps_abs: float = 1e-10, eps_rel: float = 1e-11, max_iter: int = 100) -> None:
+    def __init__(
+        self,
+        eps_abs: float = 1e-10,
+        eps_rel: float = 1e-11,
+        max_iter: int = 100,
+        *,
+        polish: bool = True,
+    ) -> None:
         import piqp  # local: importing exo_hil.control must not require piqp
 
         self._piqp: Any = piqp
@@ -247,6 +260,7 @@ class PiqpSolver:
         self.eps_abs = float(eps_abs)
         self.eps_rel = float(eps_rel)
         self.max_iter = int(max_iter)
+        self.polish = bool(polish)
 
     def solve(
         self,
@@ -269,6 +283,8 @@ class PiqpSolver:
             st = solver.settings
             st.eps_abs = self.eps_abs
             st.eps_rel = self.eps_rel
+            st.eps_duality_gap_abs = self.eps_abs
+            st.eps_duality_gap_rel = self.eps_rel
             st.max_iter = self.max_iter
             st.verbose = False
             solver.setup(Pf, q, None, None, g_arg, None, h_arg, x_lb, x_ub)
@@ -280,9 +296,47 @@ class PiqpSolver:
         result = self._solver.result
         status = _PIQP_STATUS.get(int(raw.value), QPStatus.ERROR)
         x = np.array(result.x, dtype=np.float64)
-        if status.usable and not np.isfinite(x).all():
+        if status.usable and not math.isfinite(x.dot(x)):
             status = QPStatus.NUMERICAL
+        if status is QPStatus.SOLVED and self.polish:
+            x = _polish(P, q, G, h, x_lb, x_ub, x)
         return QPResult(x, status, int(result.info.iter))
+
+
+def _polish(
+    P: FloatArray,
+    q: FloatArray,
+    G: FloatArray,
+    h: FloatArray,
+    x_lb: FloatArray | None,
+    x_ub: FloatArray | None,
+    x: FloatArray,
+    tight: float = 1e-6,
+) -> FloatArray:
+    """Exact solution on the active set guessed from x, if it checks out; else x."""
+    Ga, ha = _rows_with_bounds(G, h, x_lb, x_ub)
+    act = (ha - Ga @ x) <= tight * (1.0 + np.abs(ha))
+    k = int(np.count_nonzero(act))
+    nx = x.shape[0]
+    if k > nx:
+        return x
+    A = Ga[act]
+    kkt = np.zeros((nx + k, nx + k))
+    kkt[:nx, :nx] = P
+    kkt[:nx, nx:] = A.T
+    kkt[nx:, :nx] = A
+    rhs = np.concatenate([-q, ha[act]])
+    try:
+        sol = np.linalg.solve(kkt, rhs)
+    except np.linalg.LinAlgError:
+        return x
+    xp, lam = sol[:nx], sol[nx:]
+    scale = 1.0 + float(np.max(np.abs(ha), initial=0.0))
+    if (lam >= -1e-9 * (1.0 + float(np.max(np.abs(lam), initial=0.0)))).all() and (
+        Ga @ xp <= ha + 1e-12 * scale
+    ).all():
+        return xp
+    return x
 
 
 class ClipSolver:

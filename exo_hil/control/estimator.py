@@ -1,0 +1,198 @@
+"""PPJM estimator of the FFDL data model, eqs. (22)-(24), spec §2.
+
+The data model (Ly = Lu = 1) is ``Δy(s+1) = ψ1 Δy(s) + ψ2 Δu(s)`` with
+ψ1, ψ2 in R^{n×n}. The estimator is a projection update (eq. 23) with a reset
+(eq. 24): ψ̂k := ψ̂k(1) when ``||ψ̂k||_F < b`` or when a *diagonal* entry's sign
+differs from its sign in ψ̂k(1) (Decision of spec §2; off-diagonals start at 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from exo_hil.control._checks import FloatArray, check_n, positive, square, vector
+from exo_hil.errors import ControlError
+
+
+class PPJMEstimator:
+    """Estimate ψ̂1(s), ψ̂2(s) from velocity and applied-torque increments.
+
+    Parameters
+    ----------
+    n : int
+        Number of joints (outputs = inputs = n).
+    theta : float
+        Step size ϑ in (0, 2].
+    zeta : float
+        Regularisation ζ > 0 of the denominator.
+    b : float
+        Reset threshold on the Frobenius norm (b >= 0).
+    psi1_0, psi2_0 : array_like, shape (n, n), optional
+        Initial (and reset) values ψ̂1(1), ψ̂2(1); identity by default (spec §6).
+
+    Notes
+    -----
+    Internally the negated transposes are stacked, ``-Ψᵀ = [-ψ̂1ᵀ; -ψ̂2ᵀ]`` of shape
+    (2n, n), on top of an identity block, so that g(s) and e*(s) are each one
+    vector-matrix product, eq. (23) is one rank-one update ``-Ψᵀ -= ϑ/D · ΔH gᵀ``
+    with ``ΔH = [Δy(s-1); Δu(s-1)]``, and both blocks are contiguous for the norms.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        theta: float = 1.0,
+        zeta: float = 0.1,
+        b: float = 1e-5,
+        psi1_0: ArrayLike | None = None,
+        psi2_0: ArrayLike | None = None,
+    ) -> None:
+        self.n = n = check_n(n)
+        self.theta = positive(theta, "theta (ϑ)", upper=2.0, closed=True)
+        self.zeta = positive(zeta, "zeta (ζ)")
+        if not (np.isfinite(b) and b >= 0):
+            raise ControlError(f"expected reset threshold b >= 0, got {b!r}")
+        self.b = float(b)
+        eye = np.eye(n)
+        p1 = square(psi1_0, n, "psi1_0", eye)
+        p2 = square(psi2_0, n, "psi2_0", eye)
+        self._init_t = np.vstack([p1.T, p2.T])  # (2n, n)
+        self._init_t.setflags(write=False)
+        self._b2 = self.b * self.b
+        self._init_n1 = float(np.sum(p1 * p1))
+        self._init_n2 = float(np.sum(p2 * p2))
+        if self._init_n1 < self._b2 or self._init_n2 < self._b2:
+            raise ControlError(
+                f"expected ||psi1_0||_F and ||psi2_0||_F >= b = {self.b}, got "
+                f"{np.sqrt(self._init_n1):.3g} and {np.sqrt(self._init_n2):.3g}"
+            )
+        # A = [-ψ̂1ᵀ; -ψ̂2ᵀ; I] (3n, n) and w = [Δy(s-1); Δu(s-1); Δy(s); 0; r] (5n,):
+        # v = w[:3n] gives v·A = Δy(s) - ψ̂1 Δy(s-1) - ψ̂2 Δu(s-1) = g(s) (eq. 23) in
+        # one product, and z = w[2n:] = [Δy(s); 0; r] gives z·A = r - ψ̂1 Δy(s), i.e.
+        # e*(s) of eq. (25) with r = y_d(s+1) - y(s), again in one product.
+        self._init_neg = -self._init_t
+        self._init_neg.setflags(write=False)
+        self._a = np.vstack([self._init_neg, eye])
+        self.a = self._a
+        self._neg_t = self._a[: 2 * n]  # -Ψᵀ view, C-contiguous
+        flat = self._neg_t.reshape(-1)
+        self._flat1 = flat[: n * n]
+        self._flat2 = flat[n * n :]
+        self._diag1 = flat[0 : n * n : n + 1]  # diagonal of -ψ̂1 (strided view)
+        self._diag2 = flat[n * n :: n + 1]
+        self.neg_psi1_t = self._neg_t[:n]  # -ψ̂1ᵀ view
+        self.neg_psi2_t = self._neg_t[n:]  # -ψ̂2ᵀ view
+        self._sign1 = (-np.sign(np.diagonal(p1))).tolist()
+        self._sign2 = (-np.sign(np.diagonal(p2))).tolist()
+        self.w = np.zeros(5 * n)
+        self.v = self.w[: 3 * n]
+        self.z = self.w[2 * n :]
+        self.h = self.w[: 2 * n]
+        self.dy_prev = self.w[:n]
+        self.du_prev = self.w[n : 2 * n]
+        self.dy = self.w[2 * n : 3 * n]
+        self.r = self.w[4 * n :]
+        self._g = np.empty(n)
+        self._g_row = self._g.reshape(1, n)
+        self._h_col = self.h.reshape(-1, 1)
+        self._outer = np.empty((2 * n, n))
+        self._k = np.zeros(())
+        self.norm2_sq = self._init_n2
+        self.reset1 = False
+        self.reset2 = False
+
+    def reset(self) -> None:
+        """Return to ψ̂k(1)."""
+        np.copyto(self._neg_t, self._init_neg)
+        self.w[:] = 0.0
+        self.norm2_sq = self._init_n2
+        self.reset1 = self.reset2 = False
+
+    @property
+    def psi1(self) -> FloatArray:
+        """ψ̂1(s), shape (n, n) (a copy)."""
+        return -self.neg_psi1_t.T
+
+    @property
+    def psi2(self) -> FloatArray:
+        """ψ̂2(s), shape (n, n) (a copy)."""
+        return -self.neg_psi2_t.T
+
+    def update(self, dy: ArrayLike, dy_prev: ArrayLike, du_prev: ArrayLike) -> None:
+        """One step of eqs. (22)-(24).
+
+        Parameters
+        ----------
+        dy : array_like, shape (n,), rad/s
+            Δy(s) = y(s) - y(s-1).
+        dy_prev : array_like, shape (n,), rad/s
+            Δy(s-1).
+        du_prev : array_like, shape (n,), N·m
+            Δu(s-1), the increment the drives report as *applied* (spec §2).
+        """
+        n = self.n
+        self.dy[:] = vector(dy, n, "dy (rad/s)")
+        self.dy_prev[:] = vector(dy_prev, n, "dy_prev (rad/s)")
+        self.du_prev[:] = vector(du_prev, n, "du_prev (N·m)")
+        self.update_in_place()
+
+    @staticmethod
+    def _reset_needed(flat: FloatArray, diag: FloatArray, sign0: list[float], b2: float) -> bool:
+        """Eq. (24) for one block: ||ψ̂k||_F < b or a diagonal sign differs (spec §2).
+
+        The diagonal bounds the norm from below (||ψ̂||_F² >= max_i ψ̂_ii²), so the
+        norm's dot product is needed only when that bound is below b².
+        """
+        vals: list[float] = diag.tolist()
+        if sign0[0] < 0.0 and max(sign0) < 0.0:  # the usual case: ψ̂k(1) = I, stored -I
+            if max(vals) >= 0.0:
+                return True
+            biggest = min(vals)
+        elif sign0[0] > 0.0 and min(sign0) > 0.0:
+            if min(vals) <= 0.0:
+                return True
+            biggest = max(vals)
+        elif any((v > 0) - (v < 0) != s0 for v, s0 in zip(vals, sign0, strict=True)):
+            return True
+        else:
+            biggest = max(abs(v) for v in vals)
+        return biggest * biggest < b2 and float(flat.dot(flat)) < b2
+
+    def update_in_place(self) -> None:
+        """Hot-path update from the buffer ``v = [Δy(s-1); Δu(s-1); Δy(s)]``.
+
+        The caller writes the three views ``dy_prev``, ``du_prev`` and ``dy`` (all
+        shape (n,), finite) before calling; nothing is checked here. Afterwards
+        ``norm2_sq`` holds ||ψ̂2(s)||_F² (ψ̂1's norm: :meth:`psi1_norm_sq`).
+        """
+        h = self.h
+        hh = float(h.dot(h))
+        self.reset1 = self.reset2 = False
+        if hh == 0.0:
+            return  # the update term is exactly zero; norms and signs are unchanged
+        g = self._g
+        self.v.dot(self._a, out=g)  # g(s), eq. (23)
+        k = self._k
+        k[()] = -self.theta / (self.zeta + hh)  # 0-d array: no scalar conversion per op
+        np.multiply(g, k, out=g)
+        outer = self._outer
+        self._h_col.dot(self._g_row, out=outer)
+        psi_t = self._neg_t  # holds -Ψᵀ: -Ψᵀ(s) = -Ψᵀ(s-1) - ϑ/D ΔH gᵀ
+        np.add(psi_t, outer, out=psi_t)
+        f2 = self._flat2
+        b2 = self._b2
+        if self._reset_needed(self._flat1, self._diag1, self._sign1, b2):
+            psi_t[: self.n] = self._init_neg[: self.n]
+            self.reset1 = True
+        if self._reset_needed(f2, self._diag2, self._sign2, b2):
+            psi_t[self.n :] = self._init_neg[self.n :]
+            self.reset2 = True
+            self.norm2_sq = self._init_n2
+        else:
+            self.norm2_sq = float(f2.dot(f2))
+
+    def psi1_norm_sq(self) -> float:
+        """||ψ̂1(s)||_F²."""
+        return float(self._flat1.dot(self._flat1))

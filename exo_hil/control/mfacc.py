@@ -1,0 +1,540 @@
+"""FFDL-MFACC: the paper's constrained model-free adaptive controller, eqs. (14)-(25).
+
+Per sample s (spec §3-§5):
+
+1. PPJM estimate ψ̂1(s), ψ̂2(s) from Δy(s), Δy(s-1) and the applied Δu(s-1)
+   (eqs. 22-24, :class:`~exo_hil.control.estimator.PPJMEstimator`).
+2. ``e*(s) = y_d(s+1) - y(s) - ψ̂1 Δy(s)`` and the unconstrained weighted increment
+   ``Θ_unc = ρ Γ ψ̂2ᵀ e* / (λ + ||ψ̂2||²)`` (eqs. 14, 25).
+3. The QP (eqs. 17-20) ``min ½ΘᵀEΘ + ΘᵀF`` s.t. ``u_LB <= Θ <= u_UB`` (eq. 15)
+   with ``E = (λ + ||ψ̂2||²) I`` and ``F = -E Θ_unc``; optionally plus the soft
+   patient-safety envelope (spec §7), which couples the joints.
+4. ``u(s) = u(s-1) + Θ*`` with Θ* projected into the hard box (Γ inside the
+   optimisation, never applied again: Decision of spec §3).
+"""
+
+from __future__ import annotations
+
+import importlib
+from math import isfinite
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from exo_hil.control._checks import FloatArray, check_n, per_joint, positive, vector
+from exo_hil.control.envelope import Envelope, EnvelopeRows
+from exo_hil.control.estimator import PPJMEstimator
+from exo_hil.control.limits import ActuatorLimits, empty_box_increment
+from exo_hil.control.protocol import InfoValue, Observation, info_value
+from exo_hil.control.qp import QPSolver, QPStatus, make_qp_solver
+from exo_hil.control.step_info import StepInfo
+from exo_hil.errors import ControlError, SolverError
+
+try:  # the clip ufunc itself: np.clip's Python wrapper costs ~3 µs per call
+    _clip: Any = importlib.import_module("numpy._core.umath").clip
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _clip = np.clip
+
+_F64 = np.dtype(np.float64)
+QPChoice = Literal["hildreth", "piqp", "clip", "auto"]
+_ACTIVE_TOL = 1e-12
+
+
+class FFDLMFACC:
+    """FFDL-MFACC controller with actuator constraints, eqs. (14)-(25).
+
+    Parameters
+    ----------
+    n : int
+        Joints (outputs y = joint velocities in rad/s, inputs u = torques in N·m).
+    rho, theta, zeta, lam, b : float
+        ρ in (0, 1], ϑ in (0, 2], ζ > 0, λ > 0, reset threshold b >= 0 (paper:
+        1, 1, 0.1, 0.6, 1e-5).
+    gamma : float or array_like, shape (n,)
+        Diagonal of Γ (eq. 14); inside the optimisation (spec §3).
+    du_min, du_max, u_min, u_max : float or array_like, shape (n,)
+        Actuator limits of eq. (11): N·m per sample and N·m.
+    psi1_0, psi2_0 : array_like, shape (n, n), optional
+        ψ̂1(1), ψ̂2(1); identity by default.
+    qp : {"hildreth", "piqp", "clip", "auto"} or QPSolver
+        Backend. ``"auto"`` uses the exact closed-form clip when the problem is
+        the paper's box problem (no envelope; E is always a multiple of I here) and
+        ``coupled_qp`` otherwise. ``"clip"`` is refused with an envelope. A
+        :class:`~exo_hil.control.qp.QPSolver` instance is used as is.
+    coupled_qp : {"piqp", "hildreth"}
+        The backend ``"auto"`` uses when the envelope couples the joints.
+    envelope : Envelope, optional
+        Soft patient-safety envelope (spec §7); position rows need ``q`` in step.
+    hildreth_iter_max, hildreth_eps0 : int, float
+        Algorithm 1 settings (paper: 20, 0.01).
+    piqp_polish : bool
+        Active-set polish of PIQP's interior-point solution (exact vertex, errors
+        ~1e-15 instead of ~1e-7, one extra small dense solve per step; off by default
+        for speed, the hard box is projected anyway).
+    on_qp_failure : {"raise", "clip"}
+        What to do when the backend reports infeasible/numerical/error: raise
+        :class:`~exo_hil.errors.SolverError`, or fall back to the clipped
+        unconstrained increment (reported in ``last.status``).
+    u0 : float or array_like, shape (n,)
+        u(1) = u(2), N·m (paper: 0). y(1) = y(2) = 0 as in the paper, unless ``y0``.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        rho: float = 1.0,
+        theta: float = 1.0,
+        zeta: float = 0.1,
+        lam: float = 0.6,
+        b: float = 1e-5,
+        gamma: ArrayLike = 1.0,
+        du_min: ArrayLike,
+        du_max: ArrayLike,
+        u_min: ArrayLike,
+        u_max: ArrayLike,
+        psi1_0: ArrayLike | None = None,
+        psi2_0: ArrayLike | None = None,
+        qp: QPChoice | QPSolver = "hildreth",
+        coupled_qp: Literal["piqp", "hildreth"] = "piqp",
+        envelope: Envelope | None = None,
+        hildreth_iter_max: int = 20,
+        hildreth_eps0: float = 0.01,
+        on_qp_failure: Literal["raise", "clip"] = "raise",
+        piqp_polish: bool = False,
+        u0: ArrayLike = 0.0,
+        y0: ArrayLike = 0.0,
+    ) -> None:
+        self.n = n = check_n(n)
+        self.rho = positive(rho, "rho (ρ)", upper=1.0, closed=True)
+        self.lam = positive(lam, "lam (λ)")
+        self.gamma = per_joint(gamma, n, "gamma (Γ diagonal)")
+        if (self.gamma <= 0).any():
+            raise ControlError(f"expected gamma > 0 per joint, got {self.gamma}")
+        self.limits = ActuatorLimits.build(
+            n, du_min=du_min, du_max=du_max, u_min=u_min, u_max=u_max
+        )
+        self.estimator = PPJMEstimator(n, theta=theta, zeta=zeta, b=b, psi1_0=psi1_0, psi2_0=psi2_0)
+        if on_qp_failure not in ("raise", "clip"):
+            raise ControlError(f"expected on_qp_failure 'raise' or 'clip', got {on_qp_failure!r}")
+        self.on_qp_failure = on_qp_failure
+        self.envelope = envelope
+        self._piqp_polish = bool(piqp_polish)
+        self._rows = EnvelopeRows(envelope, n) if envelope is not None else None
+        if self._rows is not None and self._rows.m == 0:
+            self._rows = None
+        self._solver = self._pick_solver(qp, coupled_qp, hildreth_iter_max, hildreth_eps0)
+        self.backend = "clip" if self._solver is None else self._solver.name
+        self._u_init = per_joint(u0, n, "u0 (N·m)")
+        self._y_init = per_joint(y0, n, "y0 (rad/s)")
+        self._neg_rho_gamma = -self.rho * self.gamma
+        self._alloc()
+        self.reset()
+
+    def _pick_solver(
+        self, qp: QPChoice | QPSolver, coupled: str, iter_max: int, eps0: float
+    ) -> QPSolver | None:
+        coupled_problem = self._rows is not None
+        if not isinstance(qp, str):
+            if not isinstance(qp, QPSolver):
+                raise ControlError(f"expected qp as a backend name or a QPSolver, got {qp!r}")
+            return qp
+        if qp not in ("hildreth", "piqp", "clip", "auto"):
+            raise ControlError(f"expected qp in ('hildreth', 'piqp', 'clip', 'auto'), got {qp!r}")
+        if coupled not in ("piqp", "hildreth"):
+            raise ControlError(f"expected coupled_qp 'piqp' or 'hildreth', got {coupled!r}")
+        if qp == "clip" and coupled_problem:
+            raise ControlError(
+                "qp='clip' solves only the paper's box problem; with an envelope use "
+                "'piqp', 'hildreth' or 'auto'"
+            )
+        name: str = qp
+        if qp == "auto":
+            name = coupled if coupled_problem else "clip"
+        if name == "clip":
+            return None
+        if name == "hildreth":
+            return make_qp_solver("hildreth", iter_max=iter_max, eps0=eps0)
+        if self._piqp_polish:
+            return make_qp_solver("piqp", polish=True)
+        # piqp's default tolerances: the result is projected into the hard box and
+        # the envelope is soft, so 1e-8 is plenty and saves interior-point iterations
+        return make_qp_solver("piqp", eps_abs=1e-8, eps_rel=1e-9, polish=False)
+
+    def _alloc(self) -> None:
+        n = self.n
+        self._y_prev = np.zeros(n)
+        self._u_m1 = np.zeros(n)  # best-known u(s-1)
+        self._shape = (n,)
+        est = self.estimator
+        self._dy = est.dy
+        self._dy_prev = est.dy_prev
+        self._du_prev = est.du_prev
+        self._neg_psi2_t = est.neg_psi2_t
+        self._r = est.r
+        self._z = est.z
+        self._a = est.a
+        self._u_box = np.vstack([self.limits.u_min, self.limits.u_max])  # (2, n)
+        self._amp = np.empty((2, n))  # [U_min - u(s-1); U_max - u(s-1)]
+        self._amp_lo = self._amp[0]
+        self._amp_hi = self._amp[1]
+        lim = self.limits
+        self._u_min, self._u_max = lim.u_min, lim.u_max
+        self._du_min, self._du_max = lim.du_min, lim.du_max
+        self._needs_q = self._rows is not None and self._rows.needs_q
+        self._e = np.empty(n)
+        self._inv_e = np.zeros(())
+        self._th_unc = np.empty(n)
+        self._th_qp = np.empty(n)
+        self._th = np.empty(n)
+        self._u = np.empty(n)
+        self._bb = np.empty(n, dtype=bool)
+        self._empty = np.zeros(n, dtype=bool)
+        ns = self._rows.n_slack if self._rows is not None else 0
+        m = self._rows.m if self._rows is not None else 0
+        nx = n + ns
+        self._nx = nx
+        # The QP is posed divided by E = λ + ||ψ̂2||² (same minimiser): P = diag(I,
+        # penalty·I) is then constant and q = [-Θ_unc; 0]; the envelope penalty is
+        # thereby relative to E, as Envelope documents.
+        self._P = np.zeros((nx, nx), order="F")
+        for k in range(n):
+            self._P[k, k] = 1.0
+        if self._rows is not None:
+            pen = self._rows.env.penalty
+            for k in range(n, nx):
+                self._P[k, k] = pen
+        self._qv = np.zeros(nx)
+        self._xlb = np.full(nx, -np.inf)
+        self._xub = np.full(nx, np.inf)
+        self._lb = self._xlb[:n]  # u_LB of eq. (15), written in place each step
+        self._ub = self._xub[:n]
+        self._G = np.zeros((m, nx), order="F")
+        self._hv = np.zeros(m)
+        if self._rows is not None:
+            self._rows.set_slack_columns(self._G)
+        self._g_box = np.zeros((0, nx), order="F")
+        self._h_box = np.zeros(0)
+
+    def reset(self) -> None:
+        """Return to the initial state: ψ̂k(1), y(1) = y0, u(1) = u(2) = u0."""
+        self.estimator.reset()
+        np.copyto(self._y_prev, self._y_init)
+        np.copyto(self._u_m1, self._u_init)
+        self._steps = 0
+        self._status = QPStatus.SOLVED
+        self._iters = 0
+        self._viol_src: (
+            tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, bool] | None
+        ) = None
+        self._maybe_empty_now = True
+        self._backend_used = self.backend
+        self._empty[:] = False
+        self._had_empty = False
+        lim = self.limits
+        self._maybe_empty = bool(
+            (self._u_init < lim.u_min).any() or (self._u_init > lim.u_max).any()
+        )
+
+    @property
+    def u_prev(self) -> FloatArray:
+        """The best-known u(s-1) before the next step (the last command), N·m (copy)."""
+        return np.array(self._u_m1)
+
+    def step(
+        self,
+        y: ArrayLike,
+        y_ref_next: ArrayLike,
+        *,
+        q: ArrayLike | None = None,
+        u_applied: ArrayLike | None = None,
+    ) -> FloatArray:
+        """One control sample: return u(s), shape (n,), N·m (a fresh array).
+
+        Parameters
+        ----------
+        y : array_like, shape (n,), rad/s
+            Measured output y(s) (joint velocities).
+        y_ref_next : array_like, shape (n,), rad/s
+            y_d(s+1).
+        q : array_like, shape (n,), rad, optional
+            Joint positions; required when the envelope has range-of-motion limits.
+        u_applied : array_like, shape (n,), N·m, optional
+            Torque the drives report as applied at s-1; when given, it replaces the
+            last command as u(s-1) for both the estimator's Δu(s-1) and the box.
+
+        Raises
+        ------
+        ControlError
+            Wrong shape or non-finite input.
+        SolverError
+            The QP backend failed and ``on_qp_failure="raise"``.
+        """
+        n = self.n
+        yv = y if type(y) is np.ndarray and y.dtype is _F64 else np.asarray(y, dtype=_F64)
+        yd = (
+            y_ref_next
+            if type(y_ref_next) is np.ndarray and y_ref_next.dtype is _F64
+            else np.asarray(y_ref_next, dtype=_F64)
+        )
+        # yᵀy + y_dᵀy_d is non-finite iff an entry is NaN/inf (or the squares
+        # overflow); the slow path names the culprit.
+        if (
+            yv.shape != self._shape
+            or yd.shape != self._shape
+            or not isfinite(yv.dot(yv) + yd.dot(yd))
+        ):
+            vector(yv, n, "y (rad/s)")
+            vector(yd, n, "y_ref_next (rad/s)")
+            raise ControlError(f"expected y and y_ref_next with |x| < 1e150, got {yv}, {yd}")
+        qv = None
+        if q is not None:
+            qv = vector(q, n, "q (rad)")
+        elif self._needs_q:
+            raise ControlError("expected q (rad, shape (n,)) with range-of-motion limits, got None")
+        est = self.estimator
+        u_m1 = self._u_m1
+        du_prev = self._du_prev
+        maybe_empty = self._maybe_empty
+        if u_applied is not None:
+            ua = vector(u_applied, n, "u_applied (N·m)")
+            # du_prev holds u_cmd(s-1) - u(s-2); make it u_applied(s-1) - u(s-2)
+            np.add(du_prev, ua, out=du_prev)
+            np.subtract(du_prev, u_m1, out=du_prev)
+            np.copyto(u_m1, ua)
+            maybe_empty = True
+        dy = self._dy
+        np.subtract(yv, self._y_prev, out=dy)
+        est.update_in_place()
+        np.subtract(yd, yv, out=self._r)
+        e = self._e
+        self._z.dot(self._a, out=e)  # e*(s) = y_d(s+1) - y(s) - ψ̂1 Δy(s)
+        th_unc = self._th_unc
+        self._neg_psi2_t.dot(e, out=th_unc)  # -ψ̂2ᵀ e*
+        np.multiply(th_unc, self._neg_rho_gamma, out=th_unc)
+        e_scale = self.lam + est.norm2_sq
+        inv = self._inv_e
+        inv[()] = 1.0 / e_scale
+        np.multiply(th_unc, inv, out=th_unc)  # Θ_unc = -E⁻¹F, eq. (25) with ξ = 0
+        np.copyto(self._y_prev, yv)
+        if self._solver is None and not maybe_empty:
+            # Paper's box problem with a box known to be non-empty (u(s-1) is our own
+            # command, inside [U_min, U_max]): the exact optimum is the clip of Θ_unc
+            # to [u_LB, u_UB] of eq. (15). For intervals that intersect, clipping to
+            # the rate range and then to the amplitude range is that same clip. The
+            # result goes straight into Δu(s-1) of the next step.
+            _clip(th_unc, self._du_min, self._du_max, out=du_prev)
+            amp = self._amp
+            np.subtract(self._u_box, u_m1, out=amp)
+            _clip(du_prev, self._amp_lo, self._amp_hi, out=du_prev)
+            np.copyto(self._dy_prev, dy)
+            np.add(u_m1, du_prev, out=u_m1)
+            self._had_empty = False
+            self._steps += 1
+            return u_m1.copy()
+        self._maybe_empty_now = maybe_empty
+        u = self._general_step(e_scale, yd, e, qv)
+        np.copyto(self._dy_prev, dy)
+        np.subtract(u, u_m1, out=du_prev)  # Θ*(s), the next Δu(s-1)
+        np.copyto(u_m1, u)
+        self._maybe_empty = self._had_empty
+        self._steps += 1
+        return u
+
+    def _general_step(
+        self, e_scale: float, yd: FloatArray, e: FloatArray, q: FloatArray | None
+    ) -> FloatArray:
+        """Increment box of eq. (15), empty-box handling, QP backend; returns u(s)."""
+        lim = self.limits
+        u_m1 = self._u_m1
+        lb = self._lb
+        ub = self._ub
+        np.subtract(lim.u_min, u_m1, out=lb)
+        np.maximum(lb, lim.du_min, out=lb)
+        np.subtract(lim.u_max, u_m1, out=ub)
+        np.minimum(ub, lim.du_max, out=ub)
+        th = self._th
+        # The box can only be empty when u(s-1) came from outside (u_applied, u0) or
+        # the last step was itself an empty-box step.
+        if self._maybe_empty_now and np.less(ub, lb, out=self._bb).any():
+            self._had_empty = True
+            self._empty_box_step(e_scale, yd, e, q)
+        else:
+            self._had_empty = False
+            self._empty[:] = False
+            if self._solver is None:
+                np.maximum(self._th_unc, lb, out=th)
+                np.minimum(th, ub, out=th)
+                self._record_clip()
+            else:
+                self._qp_step(e_scale, yd, e, q)
+        u = np.add(u_m1, th)
+        if self._had_empty:  # outside the range: the rate limit wins (spec §4)
+            ok = ~self._empty
+            u[ok] = np.clip(u[ok], lim.u_min[ok], lim.u_max[ok])
+        else:  # round-off only: Θ* is already in the box
+            _clip(u, lim.u_min, lim.u_max, out=u)
+        return u
+
+    def _record_clip(self) -> None:
+        self._status = QPStatus.SOLVED
+        self._iters = 0
+        self._viol_src = None
+        self._backend_used = "clip"
+
+    def _empty_box_step(
+        self, e_scale: float, yd: FloatArray, e: FloatArray, q: FloatArray | None
+    ) -> None:
+        """Spec §4: empty joints move at the max rate toward the range; the rest
+        are solved with those joints fixed (their box collapsed to that move)."""
+        lim = self.limits
+        empty = self._empty
+        np.copyto(empty, self._bb)
+        fixed = empty_box_increment(lim, self._u_m1, self._lb, self._ub)
+        lb = self._lb.copy()
+        ub = self._ub.copy()
+        lb[empty] = fixed[empty]
+        ub[empty] = fixed[empty]
+        th = self._th
+        if self._solver is None:
+            np.minimum(np.maximum(self._th_unc, lb), ub, out=th)
+            self._record_clip()
+        else:
+            self._qp_step(e_scale, yd, e, q, lb=lb, ub=ub)
+        th[empty] = fixed[empty]
+
+    def _qp_step(
+        self,
+        e_scale: float,
+        yd: FloatArray,
+        e: FloatArray,
+        q: FloatArray | None,
+        *,
+        lb: FloatArray | None = None,
+        ub: FloatArray | None = None,
+    ) -> None:
+        """Pose eqs. (17)-(18) (plus envelope rows) and call the backend."""
+        assert self._solver is not None
+        n = self.n
+        if lb is None or ub is None:
+            lb, ub = self._lb, self._ub  # views of the bound vectors: already in place
+        else:  # empty-box step: some joints fixed
+            self._xlb[:n] = lb
+            self._xub[:n] = ub
+        qv = self._qv
+        np.negative(self._th_unc, out=qv[:n])  # F / E = -Θ_unc
+        rows = self._rows
+        if rows is not None:
+            y0 = yd - e  # ŷ0 = y + ψ̂1 Δy = y_d(s+1) - e*
+            rows.fill(self._G, self._hv, self._neg_psi2_t, y0, q)
+            G, hv = self._G, self._hv
+        else:
+            G, hv = self._g_box, self._h_box
+        res = self._solver.solve(self._P, qv, G, hv, x_lb=self._xlb, x_ub=self._xub)
+        self._status = res.status
+        self._iters = res.iterations
+        self._backend_used = self._solver.name
+        th = self._th
+        if not res.status.usable:
+            if self.on_qp_failure == "raise":
+                raise SolverError(
+                    f"QP backend {self._solver.name!r} returned status {res.status.value} "
+                    f"after {res.iterations} iterations; expected solved or max_iter"
+                )
+            np.minimum(np.maximum(self._th_unc, lb), ub, out=th)
+            np.copyto(self._th_qp, th)
+            self._viol_src = None
+            return
+        x = res.x
+        xt = x[:n]
+        np.copyto(self._th_qp, xt)
+        _clip(xt, lb, ub, out=th)
+        # violations are computed lazily by `last` from these (untouched until the
+        # next step): no reductions in the control step
+        self._viol_src = (x, lb, ub, G, hv, rows is not None)
+
+    @property
+    def last(self) -> StepInfo:
+        """Internals of the last step (copies); before any step, the initial state."""
+        n = self.n
+        ok = self._steps > 0
+        est = self.estimator
+        zeros = np.zeros(n)
+        u = self._u_m1.copy()
+        th = est.du_prev.copy() if ok else zeros
+        u_prev = u - th
+        lim = self.limits
+        lb = np.maximum(lim.du_min, lim.u_min - u_prev)
+        ub = np.minimum(lim.du_max, lim.u_max - u_prev)
+        clip = self._backend_used == "clip"
+        viol = self._violations() if ok else (0.0, 0.0, 0.0)
+        return StepInfo(
+            psi1=est.psi1,
+            psi2=est.psi2,
+            reset_psi1=est.reset1 and ok,
+            reset_psi2=est.reset2 and ok,
+            e_star=self._e.copy() if ok else zeros,
+            theta_unc=self._th_unc.copy() if ok else zeros,
+            theta_qp=(th if clip else self._th_qp).copy() if ok else zeros,
+            theta=th,
+            u=u,
+            u_lb=lb,
+            u_ub=ub,
+            active_lower=(th <= lb + _ACTIVE_TOL) & ok,
+            active_upper=(th >= ub - _ACTIVE_TOL) & ok,
+            empty_box=self._empty.copy() if self._had_empty else np.zeros(n, dtype=bool),
+            backend=self._backend_used,
+            status=self._status,
+            iterations=self._iters,
+            box_violation=viol[0],
+            envelope_row_violation=viol[1],
+            envelope_excess=viol[2],
+        )
+
+    def _violations(self) -> tuple[float, float, float]:
+        """(box violation, envelope-row violation, envelope excess) of the last QP."""
+        src = self._viol_src
+        if src is None:
+            return 0.0, 0.0, 0.0
+        x, lb, ub, G, hv, has_rows = src
+        n = self.n
+        xt = x[:n]
+        box = max(0.0, float((lb - xt).max()), float((xt - ub).max()))
+        if not has_rows:
+            return box, 0.0, 0.0
+        th = self._th
+        row = max(0.0, float((G @ x - hv).max()))
+        excess = max(0.0, float((G[:, :n] @ th - hv).max()))
+        return box, row, excess
+
+    name = "mfacc"
+
+    def update(self, obs: Observation) -> FloatArray:
+        """Controller protocol: y = measured joint velocity, y_d(s+1) from ``obs``."""
+        return self.step(
+            obs.dq_rad_s, obs.dq_ref_next_rad_s, q=obs.q_rad, u_applied=obs.u_applied_nm
+        )
+
+    def info(self) -> dict[str, InfoValue]:
+        """JSON-able internals of the last step (see :class:`StepInfo`)."""
+        last = self.last
+        return {
+            "controller": self.name,
+            "backend": last.backend,
+            "qp_status": last.status.value,
+            "qp_iterations": float(last.iterations),
+            "psi1": info_value(last.psi1),
+            "psi2": info_value(last.psi2),
+            "reset_psi1": float(last.reset_psi1),
+            "reset_psi2": float(last.reset_psi2),
+            "theta_unc": info_value(last.theta_unc),
+            "theta_qp": info_value(last.theta_qp),
+            "theta": info_value(last.theta),
+            "active_lower": info_value(last.active_lower.astype(float)),
+            "active_upper": info_value(last.active_upper.astype(float)),
+            "empty_box": info_value(last.empty_box.astype(float)),
+            "box_violation": last.box_violation,
+            "envelope_row_violation": last.envelope_row_violation,
+            "envelope_excess": last.envelope_excess,
+        }

@@ -1,0 +1,157 @@
+"""Rigid-body model: URDF loader, RNEA, regressor (vs Pinocchio), ASMC tracking."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from exo_hil.control import (
+    ASMC,
+    forward_dynamics,
+    load_urdf,
+    mass_matrix,
+    parse_urdf,
+    regressor,
+    rnea,
+)
+from exo_hil.errors import ControlError
+
+URDF = Path(__file__).parent / "data" / "three_link.urdf"
+MODEL = load_urdf(URDF)
+
+states = st.lists(st.floats(-3.0, 3.0), min_size=12, max_size=12)
+
+
+def test_loader_reads_chain() -> None:
+    assert MODEL.n == 3
+    assert [j.name for j in MODEL.joints] == ["shoulder", "elbow", "wrist"]
+    np.testing.assert_allclose(MODEL.joints[2].axis, [0.0, 0.6, 0.8])
+    # masses (the fixed massless tool link adds nothing)
+    np.testing.assert_allclose(MODEL.params[:, 0], [2.1, 1.3, 0.45])
+
+
+@settings(max_examples=40, deadline=None)
+@given(states)
+def test_regressor_equals_own_rnea(vals: list[float]) -> None:
+    q, dq, ddq, _ = np.array(vals).reshape(4, 3)
+    y = regressor(MODEL, q, dq, dq, ddq)
+    assert y.shape == (3, 30)
+    np.testing.assert_allclose(y @ MODEL.param_vector, rnea(MODEL, q, dq, ddq), atol=1e-10)
+
+
+@settings(max_examples=30, deadline=None)
+@given(states)
+def test_regressor_is_linear_in_parameters_and_separates_terms(vals: list[float]) -> None:
+    q, dq, dqr, ddqr = np.array(vals).reshape(4, 3)
+    y = regressor(MODEL, q, dq, dqr, ddqr)
+    other = MODEL.with_params(MODEL.params * np.array([[1.3], [0.7], [1.1]]))
+    np.testing.assert_allclose(
+        regressor(other, q, dq, dqr, ddqr) @ other.param_vector,
+        y @ other.param_vector,
+        atol=1e-12,
+    )
+    # H q̈r part and G part: dq = dqr = 0 gives H(q) q̈r + G(q)
+    y0 = regressor(MODEL, q, np.zeros(3), np.zeros(3), ddqr)
+    g = rnea(MODEL, q, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(
+        y0 @ MODEL.param_vector, mass_matrix(MODEL, q) @ ddqr + g, atol=1e-10
+    )
+
+
+def test_regressor_and_rnea_match_pinocchio() -> None:
+    pin = pytest.importorskip("pinocchio")
+    pm = pin.buildModelFromUrdf(str(URDF))
+    data = pm.createData()
+    rng = np.random.default_rng(7)
+    for _ in range(25):
+        q, dq, ddq = rng.uniform(-2.5, 2.5, size=(3, 3))
+        ref = pin.rnea(pm, data, q, dq, ddq)
+        np.testing.assert_allclose(rnea(MODEL, q, dq, ddq), ref, atol=1e-10)
+        y = regressor(MODEL, q, dq, dq, ddq)
+        np.testing.assert_allclose(y @ MODEL.param_vector, ref, atol=1e-10)
+        np.testing.assert_allclose(mass_matrix(MODEL, q), pin.crba(pm, data, q), atol=1e-10)
+
+
+def test_forward_dynamics_inverts_rnea() -> None:
+    rng = np.random.default_rng(2)
+    q, dq, tau = rng.normal(size=(3, 3))
+    ddq = forward_dynamics(MODEL, q, dq, tau)
+    np.testing.assert_allclose(rnea(MODEL, q, dq, ddq), tau, atol=1e-10)
+
+
+def test_fixed_joint_inertia_is_merged() -> None:
+    text = URDF.read_text().replace(
+        '<link name="tool"/>',
+        """<link name="tool">
+    <inertial><origin xyz="0 0 0"/><mass value="0.2"/>
+    <inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/></inertial></link>""",
+    )
+    m = parse_urdf(text)
+    assert m.params[2, 0] == pytest.approx(0.65)
+    # the tool's COM is 0.1 m below the hand frame: first moment picks it up
+    assert m.params[2, 3] == pytest.approx(0.45 * -0.06 + 0.2 * -0.1)
+
+
+def test_loader_errors() -> None:
+    with pytest.raises(ControlError, match="parse error"):
+        parse_urdf("<robot>")
+    with pytest.raises(ControlError, match="prismatic"):
+        parse_urdf(URDF.read_text().replace('type="revolute"', 'type="prismatic"', 1))
+    with pytest.raises(ControlError, match="readable"):
+        load_urdf(URDF.parent / "missing.urdf")
+    with pytest.raises(ControlError, match="shape"):
+        rnea(MODEL, np.zeros(2), np.zeros(3), np.zeros(3))
+
+
+def _simulate_asmc(seconds: float, nominal_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    T = 0.001
+    rng = np.random.default_rng(11)
+    nominal = MODEL.perturbed(nominal_scale, rng)
+    # K_D = 5 (paper) on the light wrist would make K_D T / I > 2 (unstable in
+    # discrete time), so the wrist gets a smaller gain.
+    ctrl = ASMC(
+        nominal,
+        lam=2.0,
+        k_d=[5.0, 5.0, 0.3],
+        gamma_a=20.0,
+        period_s=T,
+        du_min=-0.5,
+        du_max=0.5,
+        u_min=-40.0,
+        u_max=40.0,
+    )
+    steps = int(seconds / T)
+    t = np.arange(steps + 1) * T
+    c = np.array([np.pi / 24, np.pi / 8, np.pi / 12])
+    per = np.array([6.0, 5.0, 4.0])
+    w = 2 * np.pi / per
+    q0 = np.array([0.1, -0.2, 0.1])
+    qd = q0 + c * t[:, None] - c / w * np.sin(w * t[:, None])
+    dqd = c * (1 - np.cos(w * t[:, None]))
+    ddqd = c * w * np.sin(w * t[:, None])
+    # start at rest under gravity compensation of the *true* model
+    q = q0.copy()
+    dq = np.zeros(3)
+    ctrl._u = rnea(MODEL, q, dq, np.zeros(3))
+    err = []
+    for s in range(steps):
+        tau = ctrl.step(q, dq, qd[s], dqd[s], ddqd[s])
+        ddq = forward_dynamics(MODEL, q, dq, tau)  # semi-implicit Euler, true model
+        dq = dq + T * ddq
+        q = q + T * dq
+        err.append(np.concatenate([q - qd[s + 1], dq - dqd[s + 1]]))
+    return np.array(err), ctrl.a_hat
+
+
+def test_asmc_tracks_three_link_arm_with_perturbed_model() -> None:
+    err, a_hat = _simulate_asmc(2.0, 0.3)
+    assert np.isfinite(err).all() and np.isfinite(a_hat).all()
+    vel_rms_late = np.sqrt(np.mean(err[1000:, 3:] ** 2, axis=0))
+    pos_max_late = np.max(np.abs(err[1000:, :3]), axis=0)
+    print("ASMC late velocity RMS", vel_rms_late, "position max", pos_max_late)
+    assert (vel_rms_late < 0.05).all(), vel_rms_late
+    assert (pos_max_late < 0.03).all(), pos_max_late

@@ -1,0 +1,245 @@
+"""Benchmark of the control library: per-step time and Hildreth's accuracy.
+
+Prints a table (not a test; nothing here asserts a time). For n = 3 and n = 5 and
+each backend (clip/auto, hildreth, piqp), with and without the patient-safety
+envelope, the FFDL-MFACC step runs in closed loop on a simple torque-driven inertia
+plant tracking the paper's velocity references; the median and p99 of the step's
+wall time are reported with the ratio to a naive reference implementation of
+eqs. (23)-(25) (np.linalg calls, per-step allocations, pure-Python Hildreth)
+measured in the same run. Then Hildreth (paper settings) shadows PIQP on the
+coupled (envelope) problem: both get identical inputs, and the table gives
+Hildreth's error against PIQP and its worst constraint violation before projection.
+
+Usage: ``python tools/bench_control.py [--steps N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from exo_hil.control import FFDLMFACC, Envelope
+
+T = 0.001
+C_REF = np.array([np.pi / 24, np.pi / 8, np.pi / 12, np.pi / 12, np.pi / 4])
+P_REF = np.array([6.0, 5.0, 4.0, 3.0, 2.0])
+GAMMA = {3: [255.0, 105.0, 51.0], 5: [255.0, 105.0, 51.0, 3.0, 6.0]}
+PAPER = {"rho": 1.0, "theta": 1.0, "zeta": 0.1, "lam": 0.6, "b": 1e-5}
+LIMITS = {"du_min": -0.02, "du_max": 0.02, "u_min": -10.0, "u_max": 10.0}
+
+
+def reference(n: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity reference y_d (steps+1, n) and position reference (spec §6)."""
+    t = np.arange(steps + 1)[:, None] * T
+    c, p = C_REF[:n], P_REF[:n]
+    yd = c * (1 - np.cos(2 * np.pi * t / p))
+    qd = c * t - c * p / (2 * np.pi) * np.sin(2 * np.pi * t / p)
+    return yd, qd
+
+
+def envelope(n: int, steps: int, with_position: bool = True) -> Envelope:
+    """Limits the reference reaches: velocity at 80 % of its peak, and (optionally)
+    the range of motion ending where the reference is at 70 % of the run."""
+    vmax = tuple(0.8 * 2 * C_REF[:n])
+    _, qd = reference(n, steps)
+    return Envelope(
+        velocity_min=tuple(-v for v in vmax),
+        velocity_max=vmax,
+        position_min=-0.2 if with_position else -np.inf,
+        position_max=tuple(qd[int(0.7 * steps)]) if with_position else np.inf,
+        period_s=T,
+        penalty=1e4,
+    )
+
+
+class Plant:
+    """Inertias driven by torque with light coupling: Δy ≈ T M⁻¹ Δu."""
+
+    def __init__(self, n: int) -> None:
+        self.m_inv = np.linalg.inv(np.diag(np.linspace(0.3, 0.05, n)) + 0.01)
+        self.y = np.zeros(n)
+        self.q = np.zeros(n)
+
+    def step(self, u: np.ndarray) -> None:
+        self.y = self.y + T * (self.m_inv @ u) - 0.002 * self.y
+        self.q = self.q + T * self.y
+
+
+class NaiveMFACC:
+    """A straightforward eqs. (23)-(25) with a pure-Python Hildreth (reference)."""
+
+    def __init__(self, n: int, gamma: list[float]) -> None:
+        self.n = n
+        self.psi1 = np.eye(n)
+        self.psi2 = np.eye(n)
+        self.gamma = np.diag(gamma)
+        self.y_prev = np.zeros(n)
+        self.dy_prev = np.zeros(n)
+        self.u_prev = np.zeros(n)
+        self.du_prev = np.zeros(n)
+
+    def step(self, y: np.ndarray, yd: np.ndarray) -> np.ndarray:
+        n = self.n
+        dy = y - self.y_prev
+        h = np.concatenate([self.dy_prev, self.du_prev])
+        psi = np.hstack([self.psi1, self.psi2])
+        g = dy - psi @ h
+        psi = psi + PAPER["theta"] * np.outer(g, h) / (PAPER["zeta"] + np.linalg.norm(h) ** 2)
+        p1, p2 = psi[:, :n], psi[:, n:]
+        if np.linalg.norm(p1) < PAPER["b"] or (np.sign(np.diag(p1)) != 1).any():
+            p1 = np.eye(n)
+        if np.linalg.norm(p2) < PAPER["b"] or (np.sign(np.diag(p2)) != 1).any():
+            p2 = np.eye(n)
+        self.psi1, self.psi2 = p1, p2
+        e = yd - y - p1 @ dy
+        E = (PAPER["lam"] + np.linalg.norm(p2) ** 2) * np.eye(n)
+        F = -PAPER["rho"] * self.gamma @ p2.T @ e
+        lb = np.maximum(LIMITS["du_min"], LIMITS["u_min"] - self.u_prev)
+        ub = np.minimum(LIMITS["du_max"], LIMITS["u_max"] - self.u_prev)
+        G = np.vstack([np.eye(n), -np.eye(n)])
+        gam = np.concatenate([ub, -lb])
+        e_inv = np.linalg.inv(E)
+        H = (G @ e_inv @ G.T).tolist()
+        K = (gam + G @ e_inv @ F).tolist()
+        xi = [0.0] * (2 * n)
+        for _ in range(20):
+            old = list(xi)
+            for i in range(2 * n):
+                w = K[i] + sum(H[i][j] * xi[j] for j in range(2 * n) if j != i)
+                xi[i] = max(0.0, -w / H[i][i])
+            if sum((a - b) ** 2 for a, b in zip(xi, old, strict=True)) ** 0.5 < 0.01:
+                break
+        theta = -e_inv @ (F + G.T @ np.array(xi))
+        u = np.clip(self.u_prev + theta, self.u_prev + lb, self.u_prev + ub)
+        self.y_prev = y
+        self.dy_prev = dy
+        self.du_prev = u - self.u_prev
+        self.u_prev = u
+        return u
+
+
+def time_loop(
+    step: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray], n: int, steps: int
+) -> np.ndarray:
+    """Closed loop on the plant; returns per-step times in µs (first 10 % dropped)."""
+    yd, _ = reference(n, steps)
+    plant = Plant(n)
+    times = np.empty(steps)
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for s in range(steps):
+            y, q, r = plant.y, plant.q, yd[s + 1]
+            t0 = clock()
+            u = step(y, r, q)
+            times[s] = clock() - t0
+            plant.step(u)
+    finally:
+        gc.enable()
+    return times[steps // 10 :] / 1000.0
+
+
+def mfacc(n: int, qp: str, env: bool, steps: int, with_position: bool = True) -> FFDLMFACC:
+    return FFDLMFACC(
+        n,
+        **PAPER,
+        **LIMITS,
+        gamma=GAMMA[n],
+        qp=qp,  # type: ignore[arg-type]
+        envelope=envelope(n, steps, with_position) if env else None,
+    )
+
+
+def hildreth_vs_piqp(n: int, steps: int, with_position: bool) -> dict[str, float]:
+    """Hildreth (paper settings) shadowing PIQP on the coupled problem."""
+    yd, _ = reference(n, steps)
+    plant = Plant(n)
+    ref = mfacc(n, "piqp", True, steps, with_position)
+    hil = mfacc(n, "hildreth", True, steps, with_position)
+    err_u, err_qp, viol, box_viol, sweeps, maxed = [], [], [], [], [], 0
+    excess_ref, env = [], envelope(n, steps, with_position)
+    v_hi, q_hi = np.asarray(env.velocity_max), np.asarray(env.position_max)
+    plant_v, plant_q = 0.0, 0.0
+    for s in range(steps):
+        y, q = plant.y, plant.q
+        ua = ref.u_prev
+        u_ref = ref.step(y, yd[s + 1], q=q, u_applied=ua)
+        u_hil = hil.step(y, yd[s + 1], q=q, u_applied=ua)
+        lr, lh = ref.last, hil.last
+        err_u.append(float(np.max(np.abs(u_hil - u_ref))))
+        err_qp.append(float(np.max(np.abs(lh.theta_qp - lr.theta_qp))))
+        viol.append(lh.envelope_row_violation)
+        box_viol.append(lh.box_violation)
+        sweeps.append(lh.iterations)
+        maxed += lh.status.value == "max_iter"
+        excess_ref.append(lr.envelope_excess)
+        plant.step(u_ref)
+        plant_v = max(plant_v, float(np.max(plant.y - v_hi)))
+        plant_q = max(plant_q, float(np.max(plant.q - q_hi)))
+    return {
+        "median |Δu| vs PIQP (N·m)": float(np.median(err_u)),
+        "p99 |Δu| vs PIQP (N·m)": float(np.percentile(err_u, 99)),
+        "max |Δu| vs PIQP (N·m)": float(np.max(err_u)),
+        "median |Θ_qp| error, raw (N·m)": float(np.median(err_qp)),
+        "median envelope-row violation before projection (rad/s)": float(np.median(viol)),
+        "p99 envelope-row violation before projection (rad/s)": float(np.percentile(viol, 99)),
+        "worst envelope-row violation before projection (rad/s)": float(np.max(viol)),
+        "worst box violation before projection (N·m)": float(np.max(box_viol)),
+        "median sweeps": float(np.median(sweeps)),
+        "share of steps at iter_max": maxed / steps,
+        "PIQP: max slack used (envelope excess, rad/s)": float(np.max(excess_ref)),
+        "plant under PIQP: max velocity above limit (rad/s)": plant_v,
+        "plant under PIQP: max position above limit (rad)": plant_q,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=5000, help="steps per timing run")
+    args = parser.parse_args()
+    steps = args.steps
+    print(f"FFDL-MFACC step time, closed loop, {steps} steps per row (µs; first 10 % dropped)")
+    header = f"{'n':>2} {'backend':<22} {'envelope':<8} {'median':>9} {'p99':>9} {'x naive':>8}"
+    print(header)
+    print("-" * len(header))
+    for n in (3, 5):
+        naive = NaiveMFACC(n, GAMMA[n])
+        t_naive = time_loop(lambda y, r, q, c=naive: c.step(y, r), n, steps)
+        med_naive = float(np.median(t_naive))
+        rows: list[tuple[str, bool, np.ndarray]] = []
+        for qp, env in [
+            ("auto", False),
+            ("hildreth", False),
+            ("piqp", False),
+            ("auto", True),
+            ("hildreth", True),
+            ("piqp", True),
+        ]:
+            c = mfacc(n, qp, env, steps)
+            label = f"{qp} ({c.backend})" if qp == "auto" else qp
+            rows.append((label, env, time_loop(lambda y, r, q, c=c: c.step(y, r, q=q), n, steps)))
+        rows.append(("naive eqs. 23-25", False, t_naive))
+        for label, env, t in rows:
+            med = float(np.median(t))
+            print(
+                f"{n:>2} {label:<22} {'yes' if env else 'no':<8} {med:>9.1f} "
+                f"{float(np.percentile(t, 99)):>9.1f} {med_naive / med:>7.2f}x"
+            )
+    print()
+    print("Hildreth (iter_max = 20, eps0 = 0.01) vs PIQP on the coupled envelope problem")
+    print("  (envelope-row violations are in rad/s; position limits enter the rows as")
+    print("  velocity bounds (q_max - q)/T, so v rad/s there is v·T rad of position)")
+    for with_position in (False, True):
+        print(f"  envelope: velocity{' + range of motion' if with_position else ' only'}")
+        for n in (3, 5):
+            stats = hildreth_vs_piqp(n, steps, with_position)
+            for k, v in stats.items():
+                print(f"  n={n}  {k:<58} {v:.3e}")
+
+
+if __name__ == "__main__":
+    main()
