@@ -132,7 +132,9 @@ class TorqueCommand:
 
     On CAN FD one frame carries all eight slots; on classic CAN a frame carries two
     (nodes 1-2, 3-4, 5-6, 7-8), each frame with its own counter. ``setpoints`` holds
-    exactly the slots of the frame(s) it stands for, in node order.
+    exactly the slots of the frame(s) it stands for, in node order. When encoding,
+    ``setpoints`` may be a subset: the codec fills the frame's other slots with
+    0 N·m / ``ControlWord.DISABLE`` and gives every frame ``counter``.
     """
 
     counter: int
@@ -148,7 +150,7 @@ class DriveStatus:
     velocity_rad_s: float
     torque_nm: float  #: torque setpoint applied since the last SYNC (after clamping)
     state: DriveState
-    faults: FaultBits
+    faults: FaultBits  #: classic CAN carries only a flag: decoded as INTERNAL when any is set
     command_counter: int  #: E2E counter of the command frame last applied
     counter: int
 

@@ -1,0 +1,121 @@
+"""``exo-hil busload``: will the cyclic schedule fit on the bus? (and ``--lint`` the DBC)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import click
+
+from exo_hil.errors import ConfigError, DbcError
+
+
+@dataclass(frozen=True)
+class _BusSettings:
+    dbc: str
+    bitrate: int
+    data_bitrate: int
+    budget: float
+    node_ids: tuple[int, ...]
+    rate_hz: float
+
+
+#: Used when exo_hil.config is not available: exo.dbc, 1/5 Mbit/s, 70 %, nodes 1..5, 1 kHz.
+DEFAULTS = _BusSettings("exo.dbc", 1_000_000, 5_000_000, 0.70, (1, 2, 3, 4, 5), 1000.0)
+
+
+def _settings(config_source: str | None) -> _BusSettings:
+    try:
+        load_config: Any = importlib.import_module("exo_hil.config").load_config
+    except (ImportError, AttributeError):
+        if config_source is not None:
+            raise ConfigError(
+                f"--config {config_source}: the configuration loader is not available"
+            ) from None
+        return DEFAULTS
+    cfg = load_config(config_source)
+    return _BusSettings(
+        dbc=str(cfg.bus.dbc),
+        bitrate=int(cfg.bus.bitrate),
+        data_bitrate=int(cfg.bus.data_bitrate),
+        budget=float(cfg.bus.load_budget),
+        node_ids=tuple(int(n) for n in cfg.robot.node_ids),
+        rate_hz=1.0 / float(cfg.timing.period_s),
+    )
+
+
+@click.command("busload")
+@click.option(
+    "--config",
+    "config_source",
+    metavar="NAME|PATH",
+    default=None,
+    help="Shipped config name or TOML file [default: built-in defaults].",
+)
+@click.option(
+    "--dbc", metavar="NAME|PATH", default=None, help="DBC (exo.dbc, exo_classic.dbc, a path)."
+)
+@click.option(
+    "--rate-hz",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Cycle rate [default: 1 / timing.period_s].",
+)
+@click.option(
+    "--joints",
+    type=click.IntRange(1, 8),
+    default=None,
+    help="Number of joints, nodes 1..N [default: robot.node_ids].",
+)
+@click.option(
+    "--budget",
+    type=click.FloatRange(0, 1, min_open=True),
+    default=None,
+    help="Load budget as a fraction [default: bus.load_budget].",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option("--lint", "run_lint", is_flag=True, help="Also lint the DBC (errors fail).")
+def command(
+    config_source: str | None,
+    dbc: str | None,
+    rate_hz: float | None,
+    joints: int | None,
+    budget: float | None,
+    as_json: bool,
+    run_lint: bool,
+) -> None:
+    """Worst-case bus load of one control cycle per period (SYNC, torque commands, one
+    status per joint) plus heartbeats; fails (exit 3) above the budget."""
+    from exo_hil.can.busload import analyze_schedule
+    from exo_hil.can.codec import Codec
+    from exo_hil.can.lint import lint
+
+    s = _settings(config_source)
+    codec = Codec.load(dbc or s.dbc)
+    nodes = tuple(range(1, joints + 1)) if joints is not None else s.node_ids
+    report = analyze_schedule(
+        codec,
+        nodes,
+        rate_hz if rate_hz is not None else s.rate_hz,
+        bitrate=s.bitrate,
+        data_bitrate=s.data_bitrate,
+        budget=budget if budget is not None else s.budget,
+    )
+    issues = lint(codec.database) if run_lint else []
+    if as_json:
+        out = report.as_dict()
+        if run_lint:
+            out["lint"] = [str(i) for i in issues]
+        click.echo(json.dumps(out, indent=2))
+    else:
+        click.echo(report.table())
+        if run_lint:
+            click.echo(f"lint {codec.source}: {len(issues)} issue(s)")
+            for issue in issues:
+                click.echo(f"  {issue}")
+    errors = [i for i in issues if i.is_error]
+    if errors:
+        raise DbcError(f"DBC {codec.source} fails the lint: {errors[0]} ({len(errors)} error(s))")
+    report.check()

@@ -1,0 +1,368 @@
+"""The exovcan cross-process bus: delivery, order, faults, broker life, open_bus."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from exo_hil.can import open_bus, vbus
+from exo_hil.can.busload import frame_time_s
+from exo_hil.can.vbus.protocol import LOG_NAME
+from exo_hil.errors import BusError
+
+PEER = str(Path(__file__).with_name("vbus_peer.py"))
+pytestmark = pytest.mark.timeout(90)
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+def _wait(cond: object, timeout: float = 15.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():  # type: ignore[operator]
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def vdir(monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """An isolated rendezvous directory (short path: AF_UNIX paths max 108 bytes)."""
+    d = Path(tempfile.mkdtemp(prefix="exovb-", dir="/tmp"))
+    monkeypatch.setenv("EXOHIL_VBUS_DIR", str(d))
+    monkeypatch.setenv("EXOHIL_VBUS_GRACE_S", "0.3")
+    yield d
+    pid = vbus.broker_pid(d)
+    if pid and pid > 0 and not _wait(lambda: _gone(pid), 10):
+        os.kill(pid, signal.SIGTERM)  # a broker this test started
+        _wait(lambda: _gone(pid), 5)
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def _spawn(role: str, out: Path, **opt: object) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [sys.executable, PEER, role, str(out), json.dumps(opt)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+
+
+def _join(procs: list[subprocess.Popen[bytes]], timeout: float = 80.0) -> None:
+    try:
+        for p in procs:
+            _, err = p.communicate(timeout=timeout)
+            assert p.returncode == 0, err.decode()[-2000:]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_in_process_send_recv_own_filters_fd_error_frames(vdir: Path) -> None:
+    a = can.Bus(interface="exovcan", channel="c1")
+    b = can.Bus(
+        interface="exovcan",
+        channel="c1",
+        receive_own_messages=True,
+        can_filters=[{"can_id": 0x100, "can_mask": 0x700}],
+    )
+    other = can.Bus(interface="exovcan", channel="c2")
+    classic = can.Bus(interface="exovcan", channel="c1", fd=False)
+    try:
+        a.send(can.Message(arbitration_id=0x200, is_extended_id=False, data=b"x"))  # filtered
+        a.send(
+            can.Message(
+                arbitration_id=0x101,
+                is_extended_id=False,
+                data=bytes(range(24)),
+                is_fd=True,
+                bitrate_switch=True,
+            )
+        )
+        m = b.recv(2)
+        assert m is not None and m.arbitration_id == 0x101 and m.is_fd and m.bitrate_switch
+        assert m.data == bytes(range(24)) and m.is_rx
+        b.send(can.Message(arbitration_id=0x102, is_extended_id=False, data=b"own"))
+        own = b.recv(2)
+        assert own is not None and own.data == b"own" and not own.is_rx
+        got_a = a.recv(2)
+        assert got_a is not None and got_a.arbitration_id == 0x102
+        a.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, data=bytes(8)))
+        err = classic.recv(2)  # first the two frames sent so far, then the error frame
+        seen = [err]
+        while err is not None and not err.is_error_frame:
+            err = classic.recv(2)
+            seen.append(err)
+        assert err is not None and err.is_error_frame and len(seen) == 4
+        with pytest.raises(can.CanOperationError, match="fd=False"):
+            classic.send(can.Message(arbitration_id=1, is_fd=True, data=bytes(12)))
+        assert other.recv(0.05) is None  # channels are separate
+        assert a.fileno() > 0
+        st = vbus.stats("c1")
+        assert st.clients == 3 and st.frames == 4 and st.error_frames == 1
+        assert st.bits > 0 and st.load > 0
+    finally:
+        for bus in (a, b, other, classic):
+            bus.shutdown()
+
+
+def test_three_processes_exchange_10000_frames_in_one_global_order(vdir: Path) -> None:
+    n_peers, counts = 3, [3334, 3333, 3333]
+    total = sum(counts)
+    outs = [vdir / f"peer{i}.json" for i in range(n_peers)]
+    listen_out = vdir / "listen.json"
+    keep = can.Bus(interface="exovcan", channel="keepalive")  # keeps the broker for stats
+    try:
+        procs = [_spawn("listen", listen_out, expect=total)]
+        procs += [
+            _spawn(
+                "peer",
+                outs[i],
+                index=i,
+                count=counts[i],
+                n_clients=n_peers + 1,
+                expect=total - counts[i],
+            )
+            for i in range(n_peers)
+        ]
+        _join(procs)
+        st = vbus.stats("vcan0")
+    finally:
+        keep.shutdown()
+    heard = [tuple(x) for x in json.loads(listen_out.read_text())["got"]]
+    assert len(heard) == total and len(set(heard)) == total  # no loss, no duplicates
+    for i in range(n_peers):
+        seqs = [s for _, sender, s in heard if sender == i]
+        assert seqs == list(range(counts[i]))  # no reordering per sender
+        got = [tuple(x) for x in json.loads(outs[i].read_text())["got"]]
+        # every peer saw the others' frames in exactly the listener's (global) order
+        assert got == [h for h in heard if h[1] != i]
+    assert st.frames == total and st.delivered == total * n_peers
+
+
+def test_fault_injection_drops_exactly_the_seeded_frames(vdir: Path) -> None:
+    ids = [0x181, 0x182, 0x183, 0x184, 0x185]
+    cfg = vbus.FaultConfig(seed=1234, drop=0.1, silence_nodes=frozenset({5}))
+    count = 10_000
+    # A bus on another channel keeps the broker (and the configuration) alive.
+    keep = can.Bus(interface="exovcan", channel="keepalive")
+    try:
+        vbus.configure("faulty", faults=cfg)
+        outs = [vdir / f"rx{i}.json" for i in range(3)]
+        injector = vbus.FaultInjector(cfg)
+        expected = []
+        for seq in range(count):
+            fid = ids[seq % len(ids)]
+            action = injector.decide(fid, bytes(8))[0]
+            if action is vbus.faults.Action.DELIVER:
+                expected.append([fid, 0, seq])
+        procs = [_spawn("listen", o, channel="faulty", expect=len(expected)) for o in outs]
+        procs.append(
+            _spawn(
+                "send",
+                vdir / "tx.json",
+                channel="faulty",
+                index=0,
+                ids=ids,
+                count=count,
+                n_clients=4,
+            )
+        )
+        _join(procs)
+        for o in outs:
+            assert json.loads(o.read_text())["got"] == expected
+        st = vbus.stats("faulty")
+        assert st.silenced == count // 5
+        assert st.dropped == count - count // 5 - len(expected)
+        assert 0.05 * count < st.dropped < 0.12 * count
+    finally:
+        keep.shutdown()
+
+
+def test_corruption_and_duplication_are_seeded(vdir: Path) -> None:
+    cfg = vbus.FaultConfig(seed=9, corrupt=0.2, duplicate=0.2)
+    tx = can.Bus(interface="exovcan", channel="cd")
+    rx = can.Bus(interface="exovcan", channel="cd")
+    try:
+        vbus.configure("cd", faults=cfg)
+        inj = vbus.FaultInjector(cfg)
+        want = []
+        for i in range(200):
+            data = bytes([i, 0, 0, 0, 0, 0, 0, 0])
+            _, out, copies, _ = inj.decide(0x181, data)
+            want += [out] * copies
+            tx.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=data))
+        got = []
+        while len(got) < len(want):
+            m = rx.recv(5)
+            assert m is not None
+            got.append(bytes(m.data))
+        assert got == want and rx.recv(0.05) is None
+        st = vbus.stats("cd")
+        assert st.corrupted > 0 and st.duplicated > 0
+        vbus.configure("cd", faults=None)
+        assert vbus.stats("cd").faults is None
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_timing_fidelity_serializes_and_arbitrates_by_id(vdir: Path) -> None:
+    ids = [0x700, 0x600, 0x500, 0x400, 0x300, 0x200]
+    txs = [can.Bus(interface="exovcan", channel="rt") for _ in ids]  # one node per id
+    rx = can.Bus(interface="exovcan", channel="rt")
+    try:
+        timing = vbus.TimingConfig(bitrate=20_000, data_bitrate=20_000, realtime=True)
+        vbus.configure("rt", timing=timing)
+        for tx, fid in zip(txs, ids, strict=True):  # all queued before the first frame ends
+            tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=bytes(8)))
+        # queued behind 0x200 in that node's FIFO: competes only once 0x200 is sent
+        txs[-1].send(can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(8)))
+        got = [rx.recv(5) for _ in range(len(ids) + 1)]
+        assert all(m is not None for m in got)
+        order = [m.arbitration_id for m in got if m is not None]
+        # 0x700 had the bus first; then the lowest pending id wins each arbitration
+        assert order == [0x700, 0x200, 0x100, 0x300, 0x400, 0x500, 0x600]
+        stamps = [m.timestamp for m in got if m is not None]
+        t8 = frame_time_s(8, fd=False, bitrate=20_000)
+        gaps = [b - a for a, b in itertools.pairwise(stamps)]
+        assert all(g >= t8 * 0.999 for g in gaps)  # simulated end-of-frame times
+        st = vbus.stats("rt")
+        assert st.timing.realtime and st.max_queue_delay_s >= 4 * t8 * 0.999
+    finally:
+        for tx in txs:
+            tx.shutdown()
+        rx.shutdown()
+
+
+def test_broker_autostart_race_starts_one_broker(vdir: Path) -> None:
+    start_at = time.time() + 2.0
+    outs = [vdir / f"open{i}.json" for i in range(4)]
+    procs = [_spawn("open", o, start_at=start_at, hold_s=2.0) for o in outs]
+    _join(procs)
+    infos = {json.loads(o.read_text())["info"] for o in outs}
+    assert len(infos) == 1, infos  # the same broker pid for every client
+    log = (vdir / LOG_NAME).read_text()
+    assert log.count("serving") == 1
+
+
+def test_broker_exits_after_last_client(vdir: Path) -> None:
+    bus = can.Bus(interface="exovcan", channel="x")
+    pid = vbus.broker_pid(vdir)
+    assert pid is not None and pid > 0 and not _gone(pid)
+    bus2 = can.Bus(interface="exovcan", channel="y")
+    bus.shutdown()
+    time.sleep(0.5)  # more than the grace period: one client is still there
+    assert not _gone(pid)
+    bus2.shutdown()
+    assert _wait(lambda: _gone(pid), 15)
+    assert vbus.broker_pid(vdir) is None
+    assert not (vdir / "broker.sock").exists()
+    assert "exiting" in (vdir / LOG_NAME).read_text()
+
+
+def test_open_bus_auto_falls_back_to_exovcan(vdir: Path, caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.INFO, logger="exo_hil.can.bus"):
+        bus = open_bus("vcan0")
+    try:
+        assert type(bus).__name__ == "ExoVirtualBus"
+        assert [r.message for r in caplog.records] == [
+            "no SocketCAN interface 'vcan0' on this kernel: using exovcan 'vcan0'"
+        ]
+    finally:
+        bus.shutdown()
+
+
+@pytest.mark.skipif(os.path.exists("/sys/class/net/vcan0"), reason="host has real vcan0")
+def test_open_bus_wraps_errors() -> None:
+    with pytest.raises(BusError, match=r"interface 'socketcan', channel 'vcan0'") as info:
+        open_bus("vcan0", interface="socketcan")
+    assert "\n" not in str(info.value) and isinstance(info.value, OSError)
+    with pytest.raises(BusError, match="interface 'nosuchbus'"):
+        open_bus("vcan0", interface="nosuchbus")
+
+
+def test_python_can_logger_tool_works_with_exovcan(vdir: Path) -> None:
+    log = vdir / "out.log"
+    env = dict(os.environ)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "can.logger", "-i", "exovcan", "-c", "vcan0", "-f", str(log)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    try:
+        assert _wait(lambda: vbus.stats("vcan0").clients == 1, 30)
+        with can.Bus(interface="exovcan", channel="vcan0") as bus:
+            for i in range(5):
+                bus.send(
+                    can.Message(arbitration_id=0x181 + i, is_extended_id=False, data=bytes([i] * 8))
+                )
+            assert _wait(lambda: log.exists() and log.read_text().count("vcan0") >= 0, 5)
+            time.sleep(0.3)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    text = log.read_text()
+    assert text.count("#") == 5 and "185#0404040404040404" in text
+
+
+def test_configure_rejects_bad_values() -> None:
+    with pytest.raises(ValueError, match="probability"):
+        vbus.FaultConfig(drop=1.5)
+    with pytest.raises(ValueError, match="bit rates"):
+        vbus.TimingConfig(bitrate=0)
+    assert vbus.node_tx_ids(3) == frozenset({0x083, 0x183, 0x583, 0x703})
+
+
+def test_latency_keeps_order_and_counts(vdir: Path) -> None:
+    tx = can.Bus(interface="exovcan", channel="lat")
+    rx = can.Bus(interface="exovcan", channel="lat")
+    try:
+        vbus.configure(
+            "lat", faults=vbus.FaultConfig(seed=3, latency_s=0.02, jitter_s=0.02), reset_stats=True
+        )
+        for i in range(50):
+            tx.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes([i])))
+        got = [rx.recv(5) for _ in range(50)]
+        assert [m.data[0] for m in got if m is not None] == list(range(50))
+        st = vbus.stats("lat")
+        assert st.frames == 50 and st.delivered == 50 and st.faults is not None
+        assert st.faults.latency_s == 0.02
+        # a frame that is too long for CAN FD is ignored by the broker, not relayed
+        sock = tx._sock
+        assert sock is not None
+        sock.send(bytes([1, 0]) + bytes(13) + bytes(65))
+        tx.send(can.Message(arbitration_id=0x182, is_extended_id=False, data=b"ok"))
+        m = rx.recv(5)
+        assert m is not None and m.arbitration_id == 0x182
+    finally:
+        tx.shutdown()
+        rx.shutdown()

@@ -1,0 +1,286 @@
+#!/usr/bin/env python3
+"""Benchmark of the CAN layer: codec speed and the exovcan virtual bus.
+
+Prints a table: encode/decode µs per frame for our precompiled path and cantools
+strict (same run, same messages); cross-process round trip (controller -> echo
+process -> controller) median and p99; sustained one-way throughput between two
+processes with a loss/order check. Uses a private EXOHIL_VBUS_DIR.
+
+    .venv/bin/python tools/bench_can.py [--frames 50000] [--round-trips 5000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+
+import can
+
+from exo_hil.can.codec import Codec
+from exo_hil.can.messages import (
+    ControlWord,
+    DriveState,
+    DriveStatus,
+    FaultBits,
+    Message,
+    Sync,
+    TorqueCommand,
+    TorqueSetpoint,
+)
+
+SEQ = struct.Struct("<I")
+
+ECHO = r"""
+import can, sys
+bus = can.Bus(interface="exovcan", channel=sys.argv[1])
+print("ready", flush=True)
+while True:
+    m = bus.recv(10)
+    if m is None or m.arbitration_id == 0x7FF:
+        break
+    bus.send(can.Message(arbitration_id=m.arbitration_id + 1, is_extended_id=False,
+                         data=m.data, is_fd=m.is_fd, bitrate_switch=m.bitrate_switch))
+bus.shutdown()
+"""
+
+BLAST = r"""
+import can, struct, sys, time
+from exo_hil.can import vbus
+ch, n = sys.argv[1], int(sys.argv[2])
+bus = can.Bus(interface="exovcan", channel=ch)
+while vbus.stats(ch).clients < 2:
+    time.sleep(0.01)
+pack = struct.Struct("<I").pack
+pad = bytes(4)
+for i in range(n):
+    bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=pack(i) + pad))
+time.sleep(0.5)
+bus.shutdown()
+"""
+
+
+def per_call_us(fn: Callable[[], object], seconds: float = 0.4) -> float:
+    n = 64
+    while True:
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        dt = time.perf_counter() - t
+        if dt > seconds / 4:
+            break
+        n *= 2
+    best = dt / n
+    for _ in range(2):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t) / n)
+    return best * 1e6
+
+
+def codec_rows() -> list[tuple[str, ...]]:
+    rows = []
+    cases: list[tuple[str, str, Message]] = []
+    setpoints = tuple(TorqueSetpoint(n, 0.02 * n, ControlWord.ENABLE) for n in range(1, 6))
+    status = DriveStatus(3, 0.5, -1.25, 2.5, DriveState.ENABLED, FaultBits.NONE, 7, 8)
+    for dbc in ("exo.dbc", "exo_classic.dbc"):
+        cases += [
+            (dbc, "Sync", Sync(3)),
+            (dbc, "TorqueCommand (5 joints)", TorqueCommand(3, setpoints)),
+            (dbc, "DriveStatus", status),
+        ]
+    codecs = {d: Codec.load(d) for d in ("exo.dbc", "exo_classic.dbc")}
+    for dbc, name, msg in cases:
+        c = codecs[dbc]
+        frames = c.encode(msg)
+        nf = len(frames)
+        enc = per_call_us(lambda c=c, msg=msg: c.encode(msg)) / nf
+        enc_ref = per_call_us(lambda c=c, msg=msg: c.encode_reference(msg)) / nf
+        f0 = frames[0]
+        dec = per_call_us(lambda c=c, f0=f0: c.decode(f0))
+        dec_ref = per_call_us(lambda c=c, f0=f0: c.decode_reference(f0))
+        dbm = c.database.get_message_by_frame_id(f0.arbitration_id)
+        sig = dbm.decode(bytes(f0.data), decode_choices=False)
+        raw_enc = per_call_us(lambda dbm=dbm, sig=sig: dbm.encode(sig, strict=True))
+        raw_dec = per_call_us(lambda dbm=dbm, d=bytes(f0.data): dbm.decode(d))
+        rows.append(
+            (
+                f"{dbc}: {name}",
+                f"{len(f0.data)}x{nf}",
+                f"{enc:.1f}",
+                f"{enc_ref:.1f}",
+                f"{dec:.1f}",
+                f"{dec_ref:.1f}",
+                f"{raw_enc:.1f}",
+                f"{raw_dec:.1f}",
+            )
+        )
+    # one FD control cycle as the runtime does it: encode SYNC + command, decode 5 statuses
+    c = codecs["exo.dbc"]
+    stats = [
+        c.encode(DriveStatus(n, 0.5, -1.25, 2.5, DriveState.ENABLED, FaultBits.NONE, 7, 8))[0]
+        for n in range(1, 6)
+    ]
+    cmd = TorqueCommand(3, setpoints)
+
+    def cycle(encode: Callable[[Message], object], decode: Callable[[can.Message], object]) -> None:
+        encode(Sync(3))
+        encode(cmd)
+        for f in stats:
+            decode(f)
+
+    ours = per_call_us(lambda: cycle(c.encode, c.decode))
+    ref = per_call_us(lambda: cycle(c.encode_reference, c.decode_reference))
+    rows.append(
+        (
+            "exo.dbc: one cycle (2 enc + 5 dec)",
+            "7 frames",
+            f"{ours:.1f}",
+            f"{ref:.1f}",
+            "-",
+            "-",
+            "-",
+            "-",
+        )
+    )
+    return rows
+
+
+def round_trip(channel: str, n: int) -> tuple[float, float, int]:
+    echo = subprocess.Popen(
+        [sys.executable, "-c", ECHO, channel],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        assert echo.stdout is not None
+        echo.stdout.readline()
+        bus = can.Bus(interface="exovcan", channel=channel)
+        rtts = []
+        lost = 0
+        for i in range(n + 200):
+            msg = can.Message(
+                arbitration_id=0x100, is_extended_id=False, data=SEQ.pack(i) + bytes(4)
+            )
+            t = time.perf_counter()
+            bus.send(msg)
+            reply = bus.recv(1.0)
+            dt = time.perf_counter() - t
+            if reply is None or SEQ.unpack_from(reply.data)[0] != i:
+                lost += 1
+                continue
+            if i >= 200:  # warm-up
+                rtts.append(dt)
+        bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
+        bus.shutdown()
+        echo.wait(10)
+    finally:
+        if echo.poll() is None:
+            echo.kill()
+            echo.wait()
+    rtts.sort()
+    return statistics.median(rtts) * 1e6, rtts[int(0.99 * (len(rtts) - 1))] * 1e6, lost
+
+
+def throughput(channel: str, n: int) -> tuple[float, int, int, int]:
+    bus = can.Bus(interface="exovcan", channel=channel)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", BLAST, channel, str(n)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        got = 0
+        out_of_order = 0
+        expect = 0
+        first = last = 0.0
+        while got < n:
+            m = bus.recv(5.0)
+            if m is None:
+                break
+            now = time.perf_counter()
+            if got == 0:
+                first = now
+            last = now
+            seq = SEQ.unpack_from(m.data)[0]
+            if seq != expect:
+                out_of_order += 1
+            expect = seq + 1
+            got += 1
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        bus.shutdown()
+    rate = (got - 1) / (last - first) if got > 1 and last > first else 0.0
+    return rate, got, n - got, out_of_order
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=50_000, help="frames for the throughput run")
+    p.add_argument("--round-trips", type=int, default=5_000)
+    args = p.parse_args()
+    tmp = tempfile.mkdtemp(prefix="exobench-", dir="/tmp")
+    os.environ["EXOHIL_VBUS_DIR"] = tmp
+    os.environ.setdefault("EXOHIL_VBUS_GRACE_S", "0.5")
+    try:
+        print(
+            f"python {sys.version.split()[0]}, python-can {can.__version__}, "
+            f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.2f}"
+        )
+        print()
+        head = (
+            "codec (µs per frame)",
+            "bytes",
+            "ours enc",
+            "ref enc",
+            "ours dec",
+            "ref dec",
+            "bare cantools enc",
+            "bare cantools dec",
+        )
+        rows = codec_rows()
+        widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+        for r in [head, *rows]:
+            print(
+                "  ".join(
+                    v.ljust(widths[0]) if i == 0 else v.rjust(widths[i]) for i, v in enumerate(r)
+                )
+            )
+        print("ours = precompiled path; ref = the same codec through cantools (strict encode /")
+        print("decode + the same CRC, range and enum checks); bare = cantools Message.encode(")
+        print("strict=True) / decode alone, without CRC, checks or typed messages.")
+        print()
+        med, p99, lost = round_trip("bench-rt", args.round_trips)
+        rate, got, missing, disorder = throughput("bench-tp", args.frames)
+        print("virtual bus (exovcan, 2 processes)      value        target")
+        print(
+            f"round trip median                       {med:8.1f} µs  <= 150 µs "
+            f"{'OK' if med <= 150 else 'MISSED'}"
+        )
+        print(f"round trip p99                          {p99:8.1f} µs")
+        print(f"round-trip frames lost                  {lost:8d}")
+        print(
+            f"throughput                              {rate:8.0f} /s  >= 20000 /s "
+            f"{'OK' if rate >= 20000 and not missing else 'MISSED'}"
+        )
+        print(f"throughput frames received / lost / out of order   {got} / {missing} / {disorder}")
+    finally:
+        time.sleep(1.0)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
