@@ -12,6 +12,15 @@ from dataclasses import dataclass
 from exo_hil.config.fields import per_joint, setting
 
 
+def joint_values(values: tuple[float, ...], n: int) -> tuple[float, ...]:
+    """``n`` per-joint values: a loaded tuple as is, a 1-tuple default broadcast."""
+    if len(values) == 1:
+        return values * n
+    if len(values) < n:
+        raise ValueError(f"expected {n} per-joint values, got {len(values)}")
+    return values[:n]
+
+
 @dataclass(frozen=True)
 class DriveParams:
     """Settings of the emulated joint drives (one drive per joint)."""
@@ -42,8 +51,19 @@ class DriveParams:
     friction_coulomb_nm: tuple[float, ...] = per_joint(0.05, "Coulomb friction torque", ge=0)
     friction_viscous_nm_s: tuple[float, ...] = per_joint(0.02, "viscous friction N·m·s/rad", ge=0)
     torque_resolution_nm: float = setting(0.001, "quantization of the applied torque", ge=0)
+    friction_smoothing_rad_s: float = setting(
+        0.01,
+        "Coulomb friction acts as tanh(dq / value) (smooth sign; avoids chatter at rest)",
+        gt=0,
+    )
     position_min_rad: tuple[float, ...] = per_joint(-1.5, "range of motion, lower end")
     position_max_rad: tuple[float, ...] = per_joint(2.5, "range of motion, upper end")
+    range_check: str = setting(
+        "auto",
+        "POSITION_LIMIT fault on leaving [position_min_rad, position_max_rad]: 'on', 'off', "
+        "or 'auto' (on for plant.model 'realistic', off for the paper's continuous joints)",
+        choices=("auto", "on", "off"),
+    )
     velocity_limit_rad_s: tuple[float, ...] = per_joint(6.0, "over-speed fault threshold", gt=0)
     heartbeat_period_s: float = setting(0.1, "heartbeat period", gt=0, le=10)
     e2e_error_burst: int = setting(
@@ -58,10 +78,25 @@ class DriveParams:
 class PlantParams:
     """The simulated exoskeleton and arm."""
 
+    model: str = setting(
+        "paper",
+        "'paper': continuous joints, no end stops (the paper's trajectories drift without "
+        "bound); 'realistic': human range-of-motion end stops",
+        choices=("paper", "realistic"),
+    )
     body_mass_kg: float = setting(75.0, "patient body mass", gt=20, le=200)
     body_height_m: float = setting(1.75, "patient body height", gt=1.0, le=2.3)
     arm_support: float = setting(
-        0.0, "fraction of the arm's weight carried by a passive support (0..1)", ge=0, le=1
+        0.8,
+        "fraction of the weight of arm and exoskeleton carried by a passive support (0..1); "
+        "0.8 keeps the worst-case shoulder gravity torque near 3.5 N·m, so the paper's "
+        "|u| <= 10 N·m (plus the 5 N·m payload of Example 2) is feasible",
+        ge=0,
+        le=1,
+    )
+    gravity_m_s2: float = setting(9.81, "gravitational acceleration", ge=0, le=20)
+    initial_pose_rad: tuple[float, ...] = per_joint(
+        0.0, "pose at which the simulation starts, at rest (0: arm hanging, elbow straight)"
     )
     joint_damping_nm_s: tuple[float, ...] = per_joint(0.05, "mechanical joint damping", ge=0)
     substeps: int = setting(1, "physics substeps per control period", ge=1, le=50)
@@ -72,6 +107,7 @@ class PatientParams:
     """The patient's arm: passive joint properties, spasticity, effort, payload."""
 
     stiffness_nm_rad: tuple[float, ...] = per_joint(0.0, "passive joint stiffness", ge=0)
+    rest_pose_rad: tuple[float, ...] = per_joint(0.0, "pose at which the passive stiffness is 0")
     damping_nm_s_rad: tuple[float, ...] = per_joint(0.0, "passive joint damping", ge=0)
     spasticity_nm_s_rad: tuple[float, ...] = per_joint(
         0.0, "velocity-dependent resistance above the threshold", ge=0

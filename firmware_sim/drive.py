@@ -1,0 +1,630 @@
+"""The joint-drive firmware: a pure state machine, one instance per joint (CiA 402 style).
+
+No bus, no clock, no physics: it is fed decoded messages, reject events and the true
+joint position, each with the drive's time ``now_s`` (injected), and it puts the
+messages it wants to send into :attr:`Drive.outbox`.
+
+States (:class:`~exo_hil.can.messages.DriveState`)::
+
+    DISABLED --READY--> READY --ENABLE--> ENABLED --QUICK_STOP--> QUICK_STOP
+       ^  <----DISABLE---'  <---READY-----'  |  <--ENABLE (torque at 0)--'
+       '--------------------DISABLE----------'
+    any --fault--> FAULT --FAULT_RESET (cause gone)--> DISABLED
+
+The torque in effect for the coming physics interval, ``u``, is computed by
+:meth:`Drive._compute` from the torque of the previous interval (``u_base``) and the
+target: ENABLED with a command: the commanded torque, clamped to ``±torque_limit``
+and then to ``u_base ± rate_limit·T``; otherwise 0, reached at once (``stop_mode``
+STO: DISABLED, READY and FAULT) or at the rate limit (SS1, and always in QUICK_STOP).
+:meth:`commit` hands ``u`` (quantized, minus the gearbox friction) to the plant and
+counts the clamps; :meth:`end_interval` makes it the new ``u_base``.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from exo_hil.can.messages import (
+    ControlWord,
+    DriveState,
+    DriveStatus,
+    Emergency,
+    FaultBits,
+    Heartbeat,
+    Message,
+    Param,
+    ParamRequest,
+    ParamResponse,
+    ParamStatus,
+    TorqueSetpoint,
+)
+from firmware_sim.defects import Defect
+from firmware_sim.encoder import Encoder
+from firmware_sim.params import DriveParams, joint_values
+
+STO, SS1 = 0, 1
+_DISABLED, _READY, _ENABLED, _QUICK_STOP, _FAULT = (int(s) for s in DriveState)
+_STATES = tuple(DriveState)
+_EPS_S = 1e-9  # time comparisons on a float clock
+
+
+@dataclass(frozen=True)
+class DriveSettings:
+    """One joint's drive settings (scalars); the Param-writable ones first."""
+
+    torque_limit_nm: float = 10.0
+    rate_limit_nm_s: float = 20.0
+    watchdog_timeout_s: float = 0.02
+    encoder_cpr: int = 131072
+    position_min_rad: float = -1.5
+    position_max_rad: float = 2.5
+    velocity_limit_rad_s: float = 6.0
+    stop_mode: int = SS1
+    heartbeat_period_s: float = 0.1
+    range_check: bool = True
+    friction_coulomb_nm: float = 0.0
+    friction_viscous_nm_s: float = 0.0
+    friction_smoothing_rad_s: float = 0.01
+    torque_resolution_nm: float = 0.0
+    encoder_noise_counts: float = 0.0
+    encoder_latency_samples: int = 0
+    velocity_filter_hz: float = 0.0
+    e2e_error_burst: int = 20
+    apply_at: str = "sync"
+
+    @classmethod
+    def from_params(cls, p: DriveParams, joint: int, *, range_check: bool) -> DriveSettings:
+        """The settings of joint ``joint`` (0-based) from the ``[drives]`` section."""
+        n = joint + 1
+
+        def pj(values: tuple[float, ...]) -> float:
+            return joint_values(values, n)[joint]
+
+        return cls(
+            torque_limit_nm=pj(p.torque_limit_nm),
+            rate_limit_nm_s=pj(p.rate_limit_nm_s),
+            watchdog_timeout_s=p.watchdog_timeout_s,
+            encoder_cpr=p.encoder_cpr,
+            position_min_rad=pj(p.position_min_rad),
+            position_max_rad=pj(p.position_max_rad),
+            velocity_limit_rad_s=pj(p.velocity_limit_rad_s),
+            stop_mode=STO if p.stop_mode == "sto" else SS1,
+            heartbeat_period_s=p.heartbeat_period_s,
+            range_check=range_check,
+            friction_coulomb_nm=pj(p.friction_coulomb_nm),
+            friction_viscous_nm_s=pj(p.friction_viscous_nm_s),
+            friction_smoothing_rad_s=p.friction_smoothing_rad_s,
+            torque_resolution_nm=p.torque_resolution_nm,
+            encoder_noise_counts=p.encoder_noise_counts,
+            encoder_latency_samples=p.encoder_latency_samples,
+            velocity_filter_hz=p.velocity_filter_hz,
+            e2e_error_burst=p.e2e_error_burst,
+            apply_at=p.apply_at,
+        )
+
+
+#: Param -> (settings field, lowest, highest, lowest exclusive, integer).
+_PARAMS: dict[Param, tuple[str, float, float, bool, bool]] = {
+    Param.TORQUE_LIMIT_NM: ("torque_limit_nm", 0.0, 30.0, True, False),
+    Param.RATE_LIMIT_NM_S: ("rate_limit_nm_s", 0.0, 1e5, True, False),
+    Param.WATCHDOG_TIMEOUT_S: ("watchdog_timeout_s", 0.0, 10.0, True, False),
+    Param.ENCODER_CPR: ("encoder_cpr", 16, 1 << 24, False, True),
+    Param.POSITION_MIN_RAD: ("position_min_rad", -1e3, 1e3, False, False),
+    Param.POSITION_MAX_RAD: ("position_max_rad", -1e3, 1e3, False, False),
+    Param.VELOCITY_LIMIT_RAD_S: ("velocity_limit_rad_s", 0.0, 100.0, True, False),
+    Param.STOP_MODE: ("stop_mode", 0, 1, False, True),
+    Param.HEARTBEAT_PERIOD_S: ("heartbeat_period_s", 0.0, 10.0, True, False),
+}
+
+
+@dataclass(frozen=True)
+class StatusWindow:
+    """What the status frame can carry: position register window, velocity/torque range.
+
+    The position register rolls over at the window (a multi-turn counter of finite
+    size): reported ``lo + (q − lo) mod (hi − lo)``; velocity and torque saturate.
+    """
+
+    position_lo_rad: float = -math.inf
+    position_hi_rad: float = math.inf
+    velocity_max_rad_s: float = math.inf
+    torque_max_nm: float = math.inf
+
+
+@dataclass(frozen=True)
+class DriveCounters:
+    """A snapshot of a drive's counters and state, for tests and diagnostics."""
+
+    node: int
+    state: DriveState
+    faults: FaultBits
+    applied_torque_nm: float  #: the setpoint committed for the last physics interval
+    torque_nm: float  #: the setpoint in effect for the coming interval
+    clamps_amplitude: int
+    clamps_rate: int
+    rejects: dict[str, int] = field(default_factory=dict)
+    e2e_consecutive: int = 0
+    commands: int = 0
+    emergencies: int = 0
+    resets_refused: int = 0
+    defects: int = 0
+
+
+class Drive:
+    """Firmware of one joint drive.
+
+    Parameters
+    ----------
+    node
+        CAN node id (1..8).
+    settings
+        The drive's settings (writable ones change through :meth:`on_param`).
+    period_s
+        Control period T (the SYNC period), for the slew limit and the encoder.
+    counter_modulus
+        Alive-counter modulus of the outgoing frames (codec's, FD 256, classic 16).
+    defects
+        Defect-injection mask (:mod:`firmware_sim.defects`); 0 on a healthy drive.
+    seed
+        Seed of the encoder noise.
+    window
+        Range of the status frame's signals (:class:`StatusWindow`).
+    """
+
+    __slots__ = (
+        "_amp_flag",
+        "_base",
+        "_cmd_counter",
+        "_ctr",
+        "_defects",
+        "_encoder",
+        "_faults",
+        "_fb",
+        "_last_estop_s",
+        "_last_valid_s",
+        "_next_hb_s",
+        "_no_amp",
+        "_no_estop",
+        "_no_latch",
+        "_no_slew",
+        "_no_watchdog",
+        "_pending",
+        "_pending_counter",
+        "_pos",
+        "_rate_flag",
+        "_receipt",
+        "_state",
+        "_state_before_fault",
+        "_step_nm",
+        "_target",
+        "_target_counter",
+        "_u",
+        "_vel",
+        "applied_torque_nm",
+        "clamps_amplitude",
+        "clamps_rate",
+        "commands",
+        "e2e_consecutive",
+        "emergencies",
+        "node",
+        "outbox",
+        "period_s",
+        "rejects",
+        "resets_refused",
+        "rng",
+        "settings",
+        "window",
+    )
+
+    def __init__(
+        self,
+        node: int,
+        settings: DriveSettings,
+        *,
+        period_s: float,
+        counter_modulus: int = 256,
+        defects: int = 0,
+        seed: int = 0,
+        window: StatusWindow | None = None,
+    ) -> None:
+        self.node = node
+        self.period_s = period_s
+        self.window = window or StatusWindow()
+        self._defects = int(defects)
+        self._no_amp = bool(defects & Defect.TORQUE_CLAMP_OFF)
+        self._no_slew = bool(defects & Defect.SLEW_CLAMP_OFF)
+        self._no_watchdog = bool(defects & Defect.WATCHDOG_OFF)
+        self._no_estop = bool(defects & Defect.ESTOP_IGNORED)
+        self._no_latch = bool(defects & Defect.FAULT_LATCH_OFF)
+        self.rng = random.Random(seed)
+        self.outbox: list[Message] = []
+        self.rejects: dict[str, int] = {}
+        self.clamps_amplitude = 0
+        self.clamps_rate = 0
+        self.commands = 0
+        self.emergencies = 0
+        self.resets_refused = 0
+        self.e2e_consecutive = 0
+        self.applied_torque_nm = 0.0
+        # Per-message-type alive counters: status, heartbeat, emergency, param response.
+        self._ctr = [0, 0, 0, 0, counter_modulus]
+        self._state = _DISABLED
+        self._state_before_fault = _DISABLED
+        self._faults = 0
+        self._fb = FaultBits.NONE
+        self._target: float | None = None
+        self._target_counter = 0
+        self._pending: float | None = None
+        self._pending_counter = 0
+        self._cmd_counter = 0
+        self._u = 0.0
+        self._base = 0.0
+        self._amp_flag = False
+        self._rate_flag = False
+        self._last_valid_s = 0.0
+        self._last_estop_s = -math.inf
+        self._next_hb_s = 0.0
+        self._pos = 0.0
+        self._vel = 0.0
+        self.settings = settings
+        self._apply_settings()
+
+    # -- settings -------------------------------------------------------------------
+    def _apply_settings(self) -> None:
+        s = self.settings
+        self._step_nm = s.rate_limit_nm_s * self.period_s
+        self._receipt = s.apply_at == "receipt"
+        self._encoder = Encoder(
+            s.encoder_cpr,
+            self.period_s,
+            filter_hz=s.velocity_filter_hz,
+            noise_counts=s.encoder_noise_counts,
+            latency_samples=s.encoder_latency_samples,
+            rng=self.rng,
+        )
+
+    @property
+    def state(self) -> DriveState:
+        """Current state."""
+        return _STATES[self._state]
+
+    @property
+    def faults(self) -> FaultBits:
+        """Latched faults."""
+        return self._fb
+
+    @property
+    def defects(self) -> int:
+        """Defect-injection mask (0 on a healthy drive)."""
+        return self._defects
+
+    @property
+    def torque_nm(self) -> float:
+        """The torque setpoint in effect for the coming interval (after clamping)."""
+        return self._u
+
+    @property
+    def position_rad(self) -> float:
+        """Last measured position (encoder, before the status window)."""
+        return self._pos
+
+    @property
+    def velocity_rad_s(self) -> float:
+        """Last estimated velocity."""
+        return self._vel
+
+    def boot(self, now_s: float) -> None:
+        """Power-on: send the boot-up heartbeat and start the heartbeat schedule."""
+        self._last_valid_s = now_s
+        self.send_heartbeat()
+        self._next_hb_s = now_s + self.settings.heartbeat_period_s
+
+    # -- the torque law ---------------------------------------------------------------
+    def _compute(self) -> None:
+        s = self.settings
+        st = self._state
+        target = self._target
+        amp = rate = False
+        if st == _ENABLED and target is not None:
+            u = target
+            if not self._no_amp:
+                lim = s.torque_limit_nm
+                if u > lim:
+                    u, amp = lim, True
+                elif u < -lim:
+                    u, amp = -lim, True
+        else:
+            u = 0.0
+            if st != _QUICK_STOP and s.stop_mode == STO:
+                self._u = 0.0
+                self._amp_flag = self._rate_flag = False
+                return
+        if not self._no_slew:
+            base, step = self._base, self._step_nm
+            if u > base + step:
+                u, rate = base + step, True
+            elif u < base - step:
+                u, rate = base - step, True
+        self._u = u
+        enabled = st == _ENABLED
+        self._amp_flag = amp and enabled
+        self._rate_flag = rate and enabled
+
+    def commit(self, velocity_rad_s: float) -> float:
+        """The joint torque for the coming physics interval; counts clamps.
+
+        ``u`` quantized to ``torque_resolution_nm`` (never beyond the amplitude limit)
+        minus gearbox friction ``τ_c tanh(dq/ε) + b dq`` at the true velocity.
+        """
+        if self._amp_flag:
+            self.clamps_amplitude += 1
+        if self._rate_flag:
+            self.clamps_rate += 1
+        u = self._u
+        self.applied_torque_nm = u
+        s = self.settings
+        res = s.torque_resolution_nm
+        if res > 0.0:
+            q = round(u / res) * res
+            lim = s.torque_limit_nm
+            if q > lim and u <= lim:
+                q -= res
+            elif q < -lim and u >= -lim:
+                q += res
+            u = q
+        c = s.friction_coulomb_nm
+        if c > 0.0:
+            u -= c * math.tanh(velocity_rad_s / s.friction_smoothing_rad_s)
+        return u - s.friction_viscous_nm_s * velocity_rad_s
+
+    def end_interval(self, recompute: bool = True) -> None:
+        """The committed torque becomes the base of the next interval's slew limit.
+
+        ``recompute=False`` when :meth:`latch` follows before the next commit anyway
+        (lockstep, ``apply_at = "sync"``): events in between recompute on their own.
+        """
+        self._base = self._u
+        if recompute:
+            self._compute()
+
+    # -- events ---------------------------------------------------------------------
+    def on_command(self, sp: TorqueSetpoint, counter: int, now_s: float) -> None:
+        """A valid command slot for this drive (already past CRC/counter/range checks)."""
+        self.commands += 1
+        self._last_valid_s = now_s
+        self.e2e_consecutive = 0
+        cw = int(sp.control)
+        st = self._state
+        if st == _FAULT:
+            if cw == ControlWord.FAULT_RESET:
+                if self._cause_gone(now_s, resetting=True):
+                    self._faults = 0
+                    self._fb = FaultBits.NONE
+                    self._state = _DISABLED
+                    self._target = self._pending = None
+                    self._compute()
+                else:
+                    self.resets_refused += 1
+            return
+        if cw == ControlWord.DISABLE:
+            self._set_state(_DISABLED)
+        elif cw == ControlWord.READY:
+            if st in (_DISABLED, _ENABLED):
+                self._set_state(_READY)
+        elif cw == ControlWord.ENABLE:
+            if st == _READY or (st == _QUICK_STOP and self._u == 0.0 and self._base == 0.0):
+                self._set_state(_ENABLED)
+            if self._state == _ENABLED:
+                if self._receipt:
+                    self._target = sp.torque_nm
+                    self._target_counter = counter
+                    self._compute()
+                else:
+                    self._pending = sp.torque_nm
+                    self._pending_counter = counter
+        elif cw == ControlWord.QUICK_STOP:
+            if st == _ENABLED:
+                self._set_state(_QUICK_STOP)
+            elif st == _READY:
+                self._set_state(_DISABLED)
+
+    def _set_state(self, st: int) -> None:
+        if st != self._state:
+            self._state = st
+            if st != _ENABLED:
+                self._target = self._pending = None
+            self._compute()
+
+    def on_reject(self, reason: str, now_s: float) -> None:
+        """A frame addressed to this drive failed a check (``reason``: crc, counter, …)."""
+        self.rejects[reason] = self.rejects.get(reason, 0) + 1
+        self.e2e_consecutive += 1
+        burst = self.settings.e2e_error_burst
+        if burst and self.e2e_consecutive >= burst:
+            self._fault(FaultBits.E2E, now_s)
+
+    def on_estop(self, now_s: float) -> None:
+        """EStop frame: safe stop now (ESTOP fault)."""
+        if self._no_estop:
+            return
+        self._last_estop_s = now_s
+        self._fault(FaultBits.ESTOP, now_s)
+
+    def _fault(self, bits: int, now_s: float) -> None:
+        new = bits & ~self._faults
+        if not new:
+            return
+        self._faults |= bits
+        self._fb = FaultBits(self._faults)
+        if self._state != _FAULT:
+            self._state_before_fault = self._state
+            self._state = _FAULT
+            self._target = self._pending = None
+            self._compute()
+        self.emergencies += 1
+        c = self._ctr
+        self.outbox.append(Emergency(self.node, self._fb, DriveState.FAULT, int(new), c[2]))
+        c[2] = (c[2] + 1) % c[4]
+
+    def _cause_gone(self, now_s: float, *, resetting: bool) -> bool:
+        f = self._faults
+        s = self.settings
+        if (
+            f & FaultBits.WATCHDOG
+            and not resetting
+            and now_s - self._last_valid_s > s.watchdog_timeout_s + _EPS_S
+        ):
+            return False
+        if f & FaultBits.ESTOP and not now_s > self._last_estop_s:
+            return False
+        if (
+            f & FaultBits.POSITION_LIMIT
+            and s.range_check
+            and not s.position_min_rad <= self._pos <= s.position_max_rad
+        ):
+            return False
+        if f & FaultBits.OVER_SPEED and abs(self._vel) > s.velocity_limit_rad_s:
+            return False
+        burst = s.e2e_error_burst
+        return not (f & FaultBits.E2E and burst and self.e2e_consecutive >= burst)
+
+    def tick(self, now_s: float) -> None:
+        """Time passes: command watchdog and heartbeat (call at least every period)."""
+        s = self.settings
+        if (
+            self._state == _ENABLED
+            and now_s - self._last_valid_s > s.watchdog_timeout_s + _EPS_S
+            and not self._no_watchdog
+        ):
+            self._fault(FaultBits.WATCHDOG, now_s)
+        if now_s >= self._next_hb_s - _EPS_S:
+            self.send_heartbeat()
+            nxt = self._next_hb_s + s.heartbeat_period_s
+            self._next_hb_s = nxt if nxt > now_s else now_s + s.heartbeat_period_s
+        if self._state == _FAULT and self._no_latch:
+            self._auto_clear(now_s)
+
+    def _auto_clear(self, now_s: float) -> None:
+        # Defect fault_latch_off: the fault forgets itself once its cause is gone.
+        if self._cause_gone(now_s, resetting=False):
+            self._faults = 0
+            self._fb = FaultBits.NONE
+            self._state = self._state_before_fault
+            self._last_valid_s = now_s
+            self._compute()
+
+    def send_heartbeat(self) -> None:
+        """Queue a Heartbeat (state and defect mask) now."""
+        c = self._ctr
+        self.outbox.append(Heartbeat(self.node, _STATES[self._state], self._defects, c[1]))
+        c[1] = (c[1] + 1) % c[4]
+
+    def sample(self, q_true_rad: float, now_s: float) -> None:
+        """Sample the encoder at ``now_s`` (the SYNC instant); limit checks; watchdog."""
+        pos, vel = self._encoder.sample(q_true_rad)
+        self._pos, self._vel = pos, vel
+        s = self.settings
+        if s.range_check and not s.position_min_rad <= pos <= s.position_max_rad:
+            self._fault(FaultBits.POSITION_LIMIT, now_s)
+        if abs(vel) > s.velocity_limit_rad_s:
+            self._fault(FaultBits.OVER_SPEED, now_s)
+        self.tick(now_s)
+
+    def latch(self) -> None:
+        """SYNC: take the newest command received since the previous SYNC (sync mode)."""
+        if self._pending is not None:
+            self._target = self._pending
+            self._target_counter = self._pending_counter
+            self._pending = None
+        self._cmd_counter = self._target_counter
+        self._compute()
+
+    def status(self) -> DriveStatus:
+        """The status frame of this SYNC (position/velocity sampled, torque in effect)."""
+        w = self.window
+        pos = self._pos
+        lo, hi = w.position_lo_rad, w.position_hi_rad
+        if not lo <= pos < hi:
+            pos = lo + (pos - lo) % (hi - lo)
+        vel = self._vel
+        vm = w.velocity_max_rad_s
+        vel = vm if vel > vm else -vm if vel < -vm else vel
+        u = self._u
+        tm = w.torque_max_nm
+        u = tm if u > tm else -tm if u < -tm else u
+        c = self._ctr
+        msg = DriveStatus(
+            self.node,
+            pos,
+            vel,
+            u,
+            _STATES[self._state],
+            self._fb,
+            self._cmd_counter,
+            c[0],
+        )
+        c[0] = (c[0] + 1) % c[4]
+        return msg
+
+    # -- parameters -------------------------------------------------------------------
+    def read_param(self, param: Param) -> float:
+        """Current value of ``param``."""
+        if param == Param.DEFECTS:
+            return float(self._defects)
+        spec = _PARAMS.get(param)
+        if spec is None:
+            raise KeyError(param)
+        return float(getattr(self.settings, spec[0]))
+
+    def on_param(self, req: ParamRequest) -> ParamResponse:
+        """Answer a parameter request (writes only when DISABLED, range-checked)."""
+        c = self._ctr
+        ctr = c[3]
+        c[3] = (c[3] + 1) % c[4]
+        param = req.param
+        try:
+            value = self.read_param(param)
+        except KeyError:
+            return ParamResponse(self.node, param, ParamStatus.UNKNOWN_PARAM, 0.0, ctr)
+        if not req.write:
+            return ParamResponse(self.node, param, ParamStatus.OK, value, ctr)
+        if param == Param.DEFECTS or self._state != _DISABLED or self._u or self._base:
+            # Writes only once DISABLED and the torque is off (an SS1 ramp has ended).
+            return ParamResponse(self.node, param, ParamStatus.READ_ONLY, value, ctr)
+        name, lo, hi, lo_open, integer = _PARAMS[param]
+        v = req.value
+        ok = math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi
+        if integer:
+            ok = ok and v == int(v)
+        s = self.settings
+        if ok and param == Param.POSITION_MIN_RAD:
+            ok = v < s.position_max_rad
+        if ok and param == Param.POSITION_MAX_RAD:
+            ok = v > s.position_min_rad
+        if not ok:
+            return ParamResponse(self.node, param, ParamStatus.OUT_OF_RANGE, value, ctr)
+        new_value: Any = int(v) if integer else float(v)
+        self.settings = replace(s, **{name: new_value})
+        self._apply_settings()
+        return ParamResponse(self.node, param, ParamStatus.OK, self.read_param(param), ctr)
+
+    def counters(self) -> DriveCounters:
+        """A snapshot of the counters."""
+        return DriveCounters(
+            node=self.node,
+            state=self.state,
+            faults=self.faults,
+            applied_torque_nm=self.applied_torque_nm,
+            torque_nm=self._u,
+            clamps_amplitude=self.clamps_amplitude,
+            clamps_rate=self.clamps_rate,
+            rejects=dict(self.rejects),
+            e2e_consecutive=self.e2e_consecutive,
+            commands=self.commands,
+            emergencies=self.emergencies,
+            resets_refused=self.resets_refused,
+            defects=self._defects,
+        )

@@ -1,0 +1,68 @@
+"""The drive's encoder: quantized position, optional noise and latency, filtered velocity."""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+
+_TWO_PI = 2.0 * math.pi
+
+
+class Encoder:
+    """Absolute multi-turn encoder as a drive reads it, one sample per control period.
+
+    Position: ``counts = round(q·cpr/2π + noise)``, ``noise ~ N(0, noise_counts²)``
+    (seeded), reported ``counts·2π/cpr`` after ``latency_samples`` samples of delay.
+    Velocity: backward difference of the reported positions, ``v_raw(k) = (p(k) −
+    p(k−1)) / T``, through a first-order low-pass discretised exactly for a held input,
+    ``v(k) = v(k−1) + α (v_raw(k) − v(k−1))``, ``α = 1 − exp(−2π f_c T)``
+    (``f_c = 0``: ``α = 1``, the raw difference). The first sample has ``v = 0``.
+    """
+
+    __slots__ = (
+        "_alpha",
+        "_buf",
+        "_gauss",
+        "_noise",
+        "_prev",
+        "_scale",
+        "_to_rad",
+        "_v",
+        "period_s",
+    )
+
+    def __init__(
+        self,
+        cpr: int,
+        period_s: float,
+        *,
+        filter_hz: float = 0.0,
+        noise_counts: float = 0.0,
+        latency_samples: int = 0,
+        rng: random.Random | None = None,
+    ) -> None:
+        self.period_s = period_s
+        self._scale = cpr / _TWO_PI
+        self._to_rad = _TWO_PI / cpr
+        self._alpha = 1.0 if filter_hz <= 0 else 1.0 - math.exp(-_TWO_PI * filter_hz * period_s)
+        self._noise = noise_counts
+        self._gauss = (rng or random.Random(0)).gauss
+        self._buf: deque[float] = deque(maxlen=latency_samples + 1)
+        self._prev: float | None = None
+        self._v = 0.0
+
+    def sample(self, q_rad: float) -> tuple[float, float]:
+        """Feed the true position at this sample; return (position_rad, velocity_rad_s)."""
+        x = q_rad * self._scale
+        if self._noise > 0.0:
+            x += self._gauss(0.0, self._noise)
+        buf = self._buf
+        buf.append(math.floor(x + 0.5) * self._to_rad)
+        p = buf[0]
+        prev = self._prev
+        if prev is not None:
+            v = self._v
+            self._v = v + self._alpha * ((p - prev) / self.period_s - v)
+        self._prev = p
+        return p, self._v

@@ -1,0 +1,473 @@
+"""The virtual exoskeleton: n joint drives + PyBullet plant + patient behind one CAN bus.
+
+On the bus it behaves like a set of real drives (``dbc/exo.dbc`` through the shared
+codec). Two clocks:
+
+- ``lockstep``: the physics advances exactly one period T per SYNC; the drives' clock
+  is ``t_k = k·T`` at SYNC k (k = 0, 1, …) and stays there until the next SYNC. A run
+  is deterministic and as fast as the processes allow.
+- ``realtime``: the physics advances on the wall clock, one period per T, commands or
+  not; the drives' clock is the wall clock, so a stalled controller meets the
+  watchdog as on hardware.
+
+Timing within a cycle (``drives.apply_at``), lockstep:
+
+- ``sync`` (CANopen): on SYNC k every drive samples the encoder (state at t_k),
+  latches the newest command received since SYNC k−1 and sends its status; then the
+  physics advances [t_k, t_k + T] under that torque.
+- ``receipt`` (ideal drives): a command takes effect when received; on SYNC k the
+  physics first advances [t_{k−1}, t_k] under the torque in effect, then the drives
+  sample and send their status (y(k) responds to the command of cycle k−1).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+import can
+
+from exo_hil.can.codec import Codec
+from exo_hil.can.e2e import e2e_crc
+from exo_hil.can.errors import (
+    CounterError,
+    CrcError,
+    DlcError,
+    FrameFormatError,
+    RangeError,
+    RepeatedCounterError,
+    StaleCounterError,
+    UnknownFrameError,
+)
+from exo_hil.can.messages import (
+    DriveStatus,
+    EStop,
+    Message,
+    ParamRequest,
+    Sync,
+    TorqueCommand,
+)
+from exo_hil.config.schema import Config
+from exo_hil.errors import FirmwareError, FrameError
+from firmware_sim.defects import Defect, parse_defects
+from firmware_sim.drive import Drive, DriveCounters, DriveSettings, StatusWindow
+from firmware_sim.patient import Patient
+from firmware_sim.plant import Plant
+
+_log = logging.getLogger(__name__)
+_TRACE = 5  # below DEBUG: per-frame logging costs nothing when off
+
+CLOCKS = ("lockstep", "realtime")
+#: Reject reason per decoding error class (most specific first).
+REJECT_REASONS: tuple[tuple[type[Exception], str], ...] = (
+    (CrcError, "crc"),
+    (RepeatedCounterError, "counter_repeated"),
+    (StaleCounterError, "counter_stale"),
+    (CounterError, "counter"),
+    (DlcError, "dlc"),
+    (RangeError, "range"),
+    (FrameFormatError, "format"),
+    (UnknownFrameError, "unknown_id"),
+)
+_MAX_CATCH_UP = 50  # realtime: periods of physics run at once before skipping ahead
+
+
+def reject_reason(err: Exception) -> str:
+    """Short name of the check a frame failed (``crc``, ``counter_stale``, ``dlc`` …)."""
+    for cls, name in REJECT_REASONS:
+        if isinstance(err, cls):
+            return name
+    return "other"
+
+
+def _status_window(codec: Codec, node: int) -> StatusWindow:
+    """The DriveStatus signal ranges of the DBC (position rolls over, the rest saturate)."""
+    try:
+        msg = codec.database.get_message_by_frame_id(codec.frame_id(DriveStatus, node))
+        lo = msg.get_signal_by_name("Position").minimum
+        hi = msg.get_signal_by_name("Position").maximum
+        vel = msg.get_signal_by_name("Velocity").maximum
+        tq = msg.get_signal_by_name("Torque").maximum
+    except Exception as err:
+        raise FirmwareError(f"DBC has no usable DriveStatus for node {node}: {err}") from err
+    return StatusWindow(
+        position_lo_rad=-math.inf if lo is None else float(lo),
+        position_hi_rad=math.inf if hi is None else float(hi),
+        velocity_max_rad_s=math.inf if vel is None else float(vel),
+        torque_max_nm=math.inf if tq is None else float(tq),
+    )
+
+
+class VirtualExoskeleton:
+    """The drives of ``cfg.robot.node_ids`` in front of the plant and the patient.
+
+    Parameters
+    ----------
+    bus
+        Where frames come from and replies go; None to drive it with :meth:`process`
+        only (benchmarks, unit tests).
+    codec
+        The shared codec (:meth:`exo_hil.can.codec.Codec.load`).
+    cfg
+        The configuration (``robot``, ``timing``, ``drives``, ``plant``, ``patient``).
+    clock
+        ``"lockstep"`` or ``"realtime"``.
+    seed
+        Seed of every random source (encoder noise, voluntary effort).
+    defects
+        Extra defect names on top of ``cfg.drives.defects`` (need
+        ``EXOHIL_ALLOW_DEFECTS=1`` in ``environ``).
+    environ
+        Environment for the defect switch (default ``os.environ``).
+    time_source
+        Wall clock for ``realtime`` and the idle heartbeat (default ``time.monotonic``).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC | None,
+        codec: Codec,
+        cfg: Config,
+        *,
+        clock: str = "lockstep",
+        seed: int = 0,
+        defects: Iterable[str] = (),
+        environ: Mapping[str, str] | None = None,
+        time_source: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if clock not in CLOCKS:
+            raise FirmwareError(f"clock: expected one of {', '.join(CLOCKS)}, got {clock!r}")
+        self.bus = bus
+        self.codec = codec
+        self.cfg = cfg
+        self.clock = clock
+        self.seed = seed
+        self._now_wall = time_source
+        self.period_s = cfg.timing.period_s
+        n = cfg.robot.n
+        self.n = n
+        self.defects = parse_defects([*cfg.drives.defects, *defects], environ)
+        dp = cfg.drives
+        range_check = dp.range_check == "on" or (
+            dp.range_check == "auto" and cfg.plant.model == "realistic"
+        )
+        self.drives: tuple[Drive, ...] = tuple(
+            Drive(
+                node,
+                DriveSettings.from_params(dp, i, range_check=range_check),
+                period_s=self.period_s,
+                counter_modulus=codec.counter_modulus,
+                defects=int(self.defects),
+                seed=seed * 1000 + i + 1,
+                window=_status_window(codec, node),
+            )
+            for i, node in enumerate(cfg.robot.node_ids)
+        )
+        self._by_node = {d.node: d for d in self.drives}
+        self.receipt = dp.apply_at == "receipt"
+        self.plant = Plant(cfg.plant, n, period_s=self.period_s, q0=cfg.plant.initial_pose_rad)
+        self.patient = Patient(cfg.patient, n, period_s=self.period_s, seed=seed + 7919)
+        self._patient_on = self.patient.active
+        self._monitor = codec.counter_monitor()
+        self._is_fd = codec.is_fd
+        # Which drives a rejected frame counts against.
+        everyone = self.drives
+        self._addressees: dict[int, tuple[Drive, ...]] = {
+            codec.frame_id(Sync): everyone,
+            codec.frame_id(EStop): everyone,
+        }
+        for fid in codec.command_frame_ids:
+            self._addressees[fid] = tuple(
+                self._by_node[nd] for nd in codec.command_frame_nodes(fid) if nd in self._by_node
+            )
+        self._param_ids: set[int] = set()
+        for d in self.drives:
+            fid = codec.frame_id(ParamRequest, d.node)
+            self._addressees[fid] = (d,)
+            self._param_ids.add(fid)
+        self._command_ids = set(codec.command_frame_ids)
+        self.foreign_rejects: dict[str, int] = {}
+        self.cycles = 0  # SYNCs handled
+        self.ticks = 0  # physics periods run
+        self.frames_in = 0
+        self.frames_out = 0
+        self._t = 0.0  # the drives' clock
+        self._tx: list[Message] = []
+        self._wall0 = time_source()
+        self._last_activity = self._wall0
+        self._closed = False
+        self._prepared = False  # receipt mode: the first SYNC has no interval before it
+        if self.defects:
+            _log.warning(
+                "virtual exoskeleton started WITH DEFECTS (mask 0x%02X): not a safe drive set",
+                int(self.defects),
+            )
+        for d in self.drives:
+            d.boot(0.0)
+        self._collect()
+        self._flush()
+
+    # -- state for tests ------------------------------------------------------------
+    @property
+    def q(self) -> list[float]:
+        """True joint positions of the plant [rad]."""
+        return list(self.plant.q)
+
+    @property
+    def dq(self) -> list[float]:
+        """True joint velocities of the plant [rad/s]."""
+        return list(self.plant.dq)
+
+    @property
+    def time_s(self) -> float:
+        """The drives' clock [s]."""
+        return self._t
+
+    def counters(self) -> list[DriveCounters]:
+        """Each drive's counters (clamps, rejects by reason, state, faults)."""
+        return [d.counters() for d in self.drives]
+
+    # -- frames ---------------------------------------------------------------------
+    def process(self, frame: can.Message) -> list[can.Message]:
+        """Handle one frame and return the frames to send (no bus involved).
+
+        For ``lockstep`` (benchmarks, tests); in ``realtime`` only :meth:`poll` and
+        :meth:`run` advance the physics.
+        """
+        self._handle(frame)
+        return self._encode()
+
+    def _encode(self) -> list[can.Message]:
+        out: list[can.Message] = []
+        enc = self.codec.encode
+        for m in self._tx:
+            out += enc(m)
+        self._tx.clear()
+        self.frames_out += len(out)
+        return out
+
+    def _flush(self) -> None:
+        if self.bus is None:
+            self._tx.clear()
+            return
+        send = self.bus.send
+        for f in self._encode():
+            send(f)
+
+    def _collect(self) -> None:
+        tx = self._tx
+        for d in self.drives:
+            if d.outbox:
+                tx += d.outbox
+                d.outbox.clear()
+
+    def _handle(self, frame: can.Message) -> None:
+        self.frames_in += 1
+        try:
+            msg = self.codec.decode(frame)
+        except CrcError as err:
+            if not self.defects & Defect.E2E_CHECK_OFF:
+                self._reject(frame, err)
+                return
+            fixed = self._decode_ignoring_crc(frame)
+            if fixed is None:
+                return
+            msg = fixed
+        except FrameError as err:
+            self._reject(frame, err)
+            return
+        typ = type(msg)
+        if typ is Sync:
+            self._on_sync()
+        elif typ is TorqueCommand:
+            assert isinstance(msg, TorqueCommand)
+            if not self._counter_ok(frame, msg.counter):
+                return
+            now = self._t
+            by_node = self._by_node
+            ctr = msg.counter
+            for sp in msg.setpoints:
+                d = by_node.get(sp.node)
+                if d is not None:
+                    d.on_command(sp, ctr, now)
+        elif typ is EStop:
+            _log.info("EStop received (%s): safe stop on every drive", msg)
+            for d in self.drives:
+                d.on_estop(self._t)
+            self._collect()
+        elif typ is ParamRequest:
+            assert isinstance(msg, ParamRequest)
+            d = self._by_node.get(msg.node)
+            if d is not None and self._counter_ok(frame, msg.counter):
+                self._tx.append(d.on_param(msg))
+        else:
+            _log.log(_TRACE, "ignoring %s", msg)
+
+    def _decode_ignoring_crc(self, frame: can.Message) -> Message | None:
+        # Defect e2e_check_off: re-seal the frame with a correct CRC and use it anyway.
+        k = 2 if self._is_fd else 1
+        data = bytes(frame.data)
+        crc = e2e_crc(frame.arbitration_id, data[k:], fd=self._is_fd)
+        fixed = can.Message(
+            arbitration_id=frame.arbitration_id,
+            data=crc.to_bytes(k, "little") + data[k:],
+            is_extended_id=False,
+            is_fd=frame.is_fd,
+            bitrate_switch=frame.bitrate_switch,
+        )
+        try:
+            return self.codec.decode(fixed)
+        except FrameError as err2:
+            self._reject(frame, err2)
+            return None
+
+    def _counter_ok(self, frame: can.Message, counter: int) -> bool:
+        try:
+            self._monitor.check(frame.arbitration_id, counter)
+        except CounterError as err:
+            if self.defects & Defect.E2E_CHECK_OFF:
+                return True
+            self._reject(frame, err)
+            return False
+        return True
+
+    def _reject(self, frame: can.Message, err: Exception) -> None:
+        reason = reject_reason(err)
+        _log.debug("frame 0x%03X rejected (%s): %s", frame.arbitration_id, reason, err)
+        drives = self._addressees.get(frame.arbitration_id)
+        if not drives:
+            self.foreign_rejects[reason] = self.foreign_rejects.get(reason, 0) + 1
+            return
+        for d in drives:
+            d.on_reject(reason, self._t)
+        self._collect()
+
+    # -- the cycle --------------------------------------------------------------------
+    def _on_sync(self) -> None:
+        self._last_activity = self._now_wall()
+        if self.clock == "realtime":
+            now = self._t = self._now_wall() - self._wall0
+            self._sample_and_report(now)
+            self.cycles += 1
+            return
+        if self.receipt:
+            if self._prepared:
+                self._advance(self._t)
+                self._t = self.cycles * self.period_s
+            self._prepared = True
+            self._sample_and_report(self._t)
+        else:
+            now = self._t = self.cycles * self.period_s
+            self._sample_and_report(now)
+            self._advance(now)
+        self.cycles += 1
+
+    def _sample_and_report(self, now: float) -> None:
+        q = self.plant.q
+        tx = self._tx
+        for i, d in enumerate(self.drives):
+            d.sample(q[i], now)
+            d.latch()
+            if d.outbox:
+                tx += d.outbox
+                d.outbox.clear()
+            tx.append(d.status())
+
+    def _advance(self, t_start: float) -> None:
+        """Run the physics for one period from ``t_start`` under the torques in effect."""
+        plant = self.plant
+        dq = plant.dq
+        drives = self.drives
+        torques = [d.commit(dq[i]) for i, d in enumerate(drives)]
+        if self._patient_on:
+            extra = self.patient.torques(t_start, plant.q, dq)
+            torques = [a + b for a, b in zip(torques, extra, strict=True)]
+        plant.step(torques)
+        recompute = self.receipt or self.clock == "realtime"
+        for d in drives:
+            d.end_interval(recompute)
+        self.ticks += 1
+
+    # -- cooperative API ----------------------------------------------------------------
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Handle every frame available, waiting at most ``timeout_s`` for the first.
+
+        Replies are sent on the bus. In ``realtime`` the physics periods that fell due
+        are run as well. Returns the number of frames handled.
+        """
+        bus = self.bus
+        if bus is None or self._closed:
+            return 0
+        if self.clock == "realtime":
+            self._run_due_ticks()
+            timeout_s = min(timeout_s, max(0.0, self._next_tick_wall() - self._now_wall()))
+        handled = 0
+        frame = bus.recv(timeout_s)
+        while frame is not None:
+            self._handle(frame)
+            handled += 1
+            if self._tx:
+                self._flush()
+            frame = bus.recv(0.0)
+        if self.clock == "realtime":
+            self._run_due_ticks()
+        elif not handled:
+            self._idle_heartbeat()
+        if self._tx:
+            self._flush()
+        return handled
+
+    def _idle_heartbeat(self) -> None:
+        # Lockstep without SYNCs: the drives' clock stands still, but a master waiting
+        # for heartbeats must still see them -- send them on the wall clock.
+        now = self._now_wall()
+        if now - self._last_activity >= self.cfg.drives.heartbeat_period_s:
+            self._last_activity = now
+            for d in self.drives:
+                d.send_heartbeat()
+            self._collect()
+
+    def _next_tick_wall(self) -> float:
+        return self._wall0 + (self.ticks + 1) * self.period_s
+
+    def _run_due_ticks(self) -> None:
+        wall = self._now_wall()
+        due = int((wall - self._wall0) / self.period_s) - self.ticks
+        if due <= 0:
+            return
+        if due > _MAX_CATCH_UP:
+            _log.warning("realtime physics %d periods late: skipping ahead", due)
+            self.ticks += due - _MAX_CATCH_UP
+            due = _MAX_CATCH_UP
+        for _ in range(due):
+            t = self.ticks * self.period_s
+            self._advance(t)
+            self._t = now = self.ticks * self.period_s
+            for d in self.drives:
+                faults = d.faults
+                d.tick(now)
+                if d.faults != faults:
+                    d.outbox.append(d.status())  # a new fault is reported at once
+            self._collect()
+
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Serve the bus until ``stop`` is set (blocking; used by the process mode)."""
+        stop = stop or threading.Event()
+        while not stop.is_set() and not self._closed:
+            self.poll(0.05 if self.clock == "lockstep" else self.period_s)
+
+    def close(self) -> None:
+        """Stop the physics (the bus belongs to the caller). Idempotent."""
+        if not self._closed:
+            self._closed = True
+            self.plant.close()
+
+    def __enter__(self) -> VirtualExoskeleton:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

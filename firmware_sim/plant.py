@@ -1,0 +1,202 @@
+"""The PyBullet plant: the exoskeleton and the arm as a torque-driven serial chain.
+
+pybullet is imported when a :class:`Plant` is built, never at import time.
+Joint friction and torque limits are not PyBullet's job (URDF friction is ignored
+and effort limits are not enforced in torque control): the drives model them.
+Mechanical end stops (realistic model) are the URDF joint limits, which PyBullet
+enforces. The arm-weight support carrying a fraction ``s`` of the weight of arm and
+exoskeleton is modelled exactly by gravity ``(1 − s)·g``: the gravity torque is
+linear in g, and the support acts on every link in proportion to its weight.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from typing import Any
+
+from exo_hil.errors import FirmwareError
+from firmware_sim.models.anthropometry import LinkParams, arm_model, urdf_text
+from firmware_sim.params import PlantParams, joint_values
+
+_log = logging.getLogger(__name__)
+
+
+class PlantError(FirmwareError, RuntimeError):
+    """The physics engine could not load or step the model."""
+
+
+def plant_links(params: PlantParams, n_joints: int) -> tuple[LinkParams, ...]:
+    """The model (:func:`~firmware_sim.models.anthropometry.arm_model`) for ``params``."""
+    if n_joints not in (3, 5):
+        raise PlantError(f"the exoskeleton model has 3 or 5 joints, the config asks for {n_joints}")
+    return arm_model(
+        n_joints,
+        body_mass_kg=params.body_mass_kg,
+        body_height_m=params.body_height_m,
+        variant=params.model,
+        joint_damping_nm_s=joint_values(params.joint_damping_nm_s, n_joints),
+    )
+
+
+def urdf_for(params: PlantParams, n_joints: int) -> str:
+    """URDF text of the model the plant simulates for ``params`` (what a model-based
+    controller should load; its gravity is :func:`effective_gravity_m_s2`)."""
+    return urdf_text(plant_links(params, n_joints), f"exo{n_joints}_{params.model}")
+
+
+def effective_gravity_m_s2(params: PlantParams) -> float:
+    """Gravity the plant simulates: ``g·(1 − arm_support)``."""
+    return params.gravity_m_s2 * (1.0 - params.arm_support)
+
+
+class Plant:
+    """A PyBullet DIRECT simulation of the chain, advanced one control period per step.
+
+    Parameters
+    ----------
+    params
+        The ``[plant]`` section.
+    n_joints
+        3 or 5.
+    period_s
+        Control period T; each :meth:`step` advances T in ``params.substeps`` steps
+        with the joint torques held (zero-order hold).
+    q0
+        Initial joint positions [rad] (default 0: arm hanging, elbow straight).
+    """
+
+    def __init__(
+        self,
+        params: PlantParams,
+        n_joints: int,
+        *,
+        period_s: float,
+        q0: Sequence[float] | None = None,
+    ) -> None:
+        import pybullet
+
+        self._pb: Any = pybullet
+        self.params = params
+        self.n = n_joints
+        self.period_s = period_s
+        self.links = plant_links(params, n_joints)
+        self.gravity_m_s2 = effective_gravity_m_s2(params)
+        self._client = pybullet.connect(pybullet.DIRECT)
+        try:
+            self._body = self._load()
+        except Exception:
+            pybullet.disconnect(self._client)
+            raise
+        self._joints = list(range(n_joints))
+        self._substeps = params.substeps
+        self._torque_mode = pybullet.TORQUE_CONTROL
+        self.time_s = 0.0
+        self.q: list[float] = [0.0] * n_joints
+        self.dq: list[float] = [0.0] * n_joints
+        self.reset(joint_values(tuple(q0), n_joints) if q0 is not None else None)
+
+    def _load(self) -> int:
+        pb, cid = self._pb, self._client
+        text = urdf_for(self.params, self.n)
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="exohil_")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+            try:
+                body = int(
+                    pb.loadURDF(
+                        path,
+                        useFixedBase=True,
+                        flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                        physicsClientId=cid,
+                    )
+                )
+            except pb.error as err:
+                raise PlantError(f"pybullet could not load the generated model: {err}") from err
+        finally:
+            os.unlink(path)
+        pb.setGravity(0.0, 0.0, -self.gravity_m_s2, physicsClientId=cid)
+        pb.setTimeStep(self.period_s / self.params.substeps, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=cid)
+        for j, ln in enumerate(self.links):
+            pb.changeDynamics(
+                body,
+                j,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                jointDamping=ln.damping_nm_s,
+                physicsClientId=cid,
+            )
+        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+        # Torque control needs the default velocity motors off.
+        pb.setJointMotorControlArray(
+            body,
+            list(range(self.n)),
+            pb.VELOCITY_CONTROL,
+            forces=[0.0] * self.n,
+            physicsClientId=cid,
+        )
+        return body
+
+    def reset(self, q0: Sequence[float] | None = None) -> None:
+        """Put the chain at rest at ``q0`` (default all 0) and the clock at 0."""
+        pb = self._pb
+        q = [0.0] * self.n if q0 is None else [float(x) for x in q0]
+        if len(q) != self.n:
+            raise PlantError(f"q0: expected {self.n} joint positions, got {len(q)}")
+        for j, qj in enumerate(q):
+            pb.resetJointState(self._body, j, qj, 0.0, physicsClientId=self._client)
+        self.time_s = 0.0
+        self._read()
+
+    def _read(self) -> None:
+        states = self._pb.getJointStates(self._body, self._joints, physicsClientId=self._client)
+        self.q = [s[0] for s in states]
+        self.dq = [s[1] for s in states]
+
+    def step(self, torques_nm: Sequence[float]) -> None:
+        """Advance one control period with the joint torques held; refresh q, dq."""
+        pb, cid, body = self._pb, self._client, self._body
+        for _ in range(self._substeps):
+            pb.setJointMotorControlArray(
+                body, self._joints, self._torque_mode, forces=torques_nm, physicsClientId=cid
+            )
+            pb.stepSimulation(physicsClientId=cid)
+        self.time_s += self.period_s
+        states = pb.getJointStates(body, self._joints, physicsClientId=cid)
+        self.q = q = [s[0] for s in states]
+        self.dq = dq = [s[1] for s in states]
+        if not math.isfinite(q[0] + dq[0]):
+            raise PlantError(f"the simulation diverged at t = {self.time_s:.3f} s")
+
+    def inverse_dynamics(
+        self, q: Sequence[float], dq: Sequence[float], ddq: Sequence[float]
+    ) -> list[float]:
+        """Joint torques for (q, dq, ddq) under the plant's (supported) gravity."""
+        out = self._pb.calculateInverseDynamics(
+            self._body,
+            [float(x) for x in q],
+            [float(x) for x in dq],
+            [float(x) for x in ddq],
+            physicsClientId=self._client,
+        )
+        return [float(x) for x in out]
+
+    def mass_matrix(self, q: Sequence[float]) -> list[list[float]]:
+        """Joint-space inertia matrix H(q) [kg·m²]."""
+        out = self._pb.calculateMassMatrix(
+            self._body, [float(x) for x in q], physicsClientId=self._client
+        )
+        return [[float(x) for x in row] for row in out]
+
+    def close(self) -> None:
+        """Disconnect the physics client (idempotent)."""
+        if self._client >= 0:
+            with contextlib.suppress(self._pb.error):
+                self._pb.disconnect(self._client)
+            self._client = -1

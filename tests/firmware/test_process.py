@@ -1,0 +1,211 @@
+"""The virtual exoskeleton across processes: exovcan, the CLI, realtime clock."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import can
+import pytest
+from click.testing import CliRunner
+
+from exo_hil.can import open_bus, vbus
+from exo_hil.can.codec import Codec
+from exo_hil.can.messages import (
+    ControlWord,
+    DriveState,
+    DriveStatus,
+    Emergency,
+    FaultBits,
+    Heartbeat,
+    Param,
+    ParamResponse,
+)
+from firmware_sim.exoskeleton import VirtualExoskeleton
+
+from .conftest import Master, make_config
+
+pytestmark = pytest.mark.timeout(60)
+CW = ControlWord
+NODES = (1, 2, 3, 4, 5)
+ARM = (0.3, 0.3, 0.3, 0.0, 0.0)
+
+
+def _until(cond: Callable[[], bool], step: Callable[[], object], timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        step()
+        if cond():
+            return True
+    return False
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+@pytest.fixture
+def vdir(monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """An isolated exovcan rendezvous directory; reaps the broker it started."""
+    d = Path(tempfile.mkdtemp(prefix="exofw-", dir="/tmp"))
+    monkeypatch.setenv("EXOHIL_VBUS_DIR", str(d))
+    monkeypatch.setenv("EXOHIL_VBUS_GRACE_S", "0.3")
+    yield d
+    pid = vbus.broker_pid(d)
+    if pid and pid > 0:
+        deadline = time.monotonic() + 10
+        while not _gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not _gone(pid):
+            os.kill(pid, signal.SIGTERM)
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def of(msgs, kind):  # type: ignore[no-untyped-def]
+    return [m for m in msgs if isinstance(m, kind)]
+
+
+def _session(master: Master, step: Callable[[], object]) -> None:
+    """Enable, run cycles, read a param, then stop commanding until the watchdog trips."""
+    assert _until(lambda: len(of(master.received, Heartbeat)) >= 5, step)
+    master.command(CW.READY)
+    for k in range(20):
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        n = 5 * (k + 1)
+        assert _until(lambda n=n: len(of(master.received, DriveStatus)) >= n, step)  # type: ignore[misc]
+    assert of(master.received, DriveStatus)[-1].state is DriveState.ENABLED
+    master.param(4, Param.VELOCITY_LIMIT_RAD_S)
+    assert _until(lambda: bool(of(master.received, ParamResponse)), step)
+    assert of(master.received, ParamResponse)[0].value == pytest.approx(6.0)
+    for k in range(30):
+        master.sync()
+        n = 5 * (21 + k)
+        assert _until(lambda n=n: len(of(master.received, DriveStatus)) >= n, step)  # type: ignore[misc]
+    ems = of(master.received, Emergency)
+    assert sorted(e.node for e in ems) == list(NODES)
+    assert all(e.faults == FaultBits.WATCHDOG for e in ems)
+
+
+def test_exovcan_in_process(vdir: Path, codec: Codec) -> None:
+    mbus = open_bus("fw", "exovcan", fd=True)
+    ebus = open_bus("fw", "exovcan", fd=True)
+    try:
+        master = Master(mbus, codec, NODES)
+        exo = VirtualExoskeleton(ebus, codec, make_config(), seed=2)
+        try:
+
+            def step() -> None:
+                exo.poll(0.002)
+                master.collect(0.002)
+
+            _session(master, step)
+        finally:
+            exo.close()
+    finally:
+        mbus.shutdown()
+        ebus.shutdown()
+
+
+def test_cli_process_exovcan_sigterm(vdir: Path, codec: Codec, tmp_path: Path) -> None:
+    log = tmp_path / "fw.log"
+    mbus = open_bus("fwp", "exovcan", fd=True)  # first, so it sees the boot heartbeats
+    code = "from exo_hil.cli.main import main; main()"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                code,
+                "-v",
+                "firmware",
+                "--bus",
+                "fwp",
+                "--interface",
+                "exovcan",
+                "--seed",
+                "3",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=out,
+            env=dict(os.environ),
+        )
+    try:
+        master = Master(mbus, codec, NODES)
+        _session(master, lambda: master.collect(0.01))
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0, log.read_text()
+        assert "bus fwp closed" in log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        mbus.shutdown()
+
+
+def test_cli_refuses_defect_without_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    from exo_hil.cli.main import cli
+
+    monkeypatch.delenv("EXOHIL_ALLOW_DEFECTS", raising=False)
+    result = CliRunner().invoke(
+        cli, ["firmware", "--bus", "fw-cli", "--interface", "virtual", "--defect", "watchdog_off"]
+    )
+    assert result.exit_code == 2
+    assert result.stderr.strip().splitlines() == [
+        "exo-hil: error: defect injection (watchdog_off) refused: set EXOHIL_ALLOW_DEFECTS=1 "
+        "to break safety functions on purpose"
+    ]
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_realtime_physics_runs_and_watchdog_meets_stalled_controller(codec: Codec) -> None:
+    ch = "fw-rt"
+    mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+    ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+    clock = FakeClock()
+    try:
+        master = Master(mbus, codec, NODES)
+        exo = VirtualExoskeleton(ebus, codec, make_config(), clock="realtime", time_source=clock)
+        try:
+            master.command(CW.READY)
+            master.command(CW.ENABLE, ARM)
+            exo.poll(0.0)
+            for _ in range(10):  # 10 ms of commands and SYNCs
+                clock.t += 0.001
+                master.command(CW.ENABLE, ARM)
+                master.sync()
+                exo.poll(0.0)
+            assert exo.ticks == 10
+            master.collect()
+            clock.t += 0.030  # the controller stalls: no SYNC, no command
+            exo.poll(0.0)
+            assert exo.ticks == 40  # the physics went on
+            got = master.collect()
+            assert {e.node for e in of(got, Emergency)} == set(NODES)
+            sts = of(got, DriveStatus)  # reported at once, without a SYNC
+            assert {s.node for s in sts} == set(NODES)
+            assert all(s.faults == FaultBits.WATCHDOG for s in sts)
+        finally:
+            exo.close()
+    finally:
+        mbus.shutdown()
+        ebus.shutdown()
