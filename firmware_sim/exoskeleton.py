@@ -254,8 +254,13 @@ class VirtualExoskeleton:
         if self.bus is None:
             self._tx.clear()
             return
+        frames = self._encode()
+        batch = getattr(self.bus, "send_batch", None)
+        if batch is not None and len(frames) > 1:
+            batch(frames)  # exovcan: one datagram, one wake-up of the master
+            return
         send = self.bus.send
-        for f in self._encode():
+        for f in frames:
             send(f)
 
     def _collect(self) -> None:

@@ -12,11 +12,13 @@ linear in g, and the support acts on every link in proportion to its weight.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import math
 import os
+import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from exo_hil.errors import FirmwareError
@@ -24,6 +26,32 @@ from firmware_sim.models.anthropometry import LinkParams, arm_model, urdf_text
 from firmware_sim.params import PlantParams, joint_values
 
 _log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _quiet_stdio() -> Iterator[None]:
+    """Send C-level stdout and stderr to /dev/null (pybullet prints a banner on connect).
+
+    The banner would otherwise land in the middle of a command's output (the
+    ``exo-hil run`` summary, JSON on stdout, the progress bar on stderr). C's stdio
+    buffers are flushed before the file descriptors are restored.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = (os.dup(1), os.dup(2))
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                ctypes.CDLL(None).fflush(None)
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
 
 
 class PlantError(FirmwareError, RuntimeError):
@@ -78,15 +106,16 @@ class Plant:
         period_s: float,
         q0: Sequence[float] | None = None,
     ) -> None:
-        import pybullet
+        with _quiet_stdio():
+            import pybullet
 
+            self._client = pybullet.connect(pybullet.DIRECT)
         self._pb: Any = pybullet
         self.params = params
         self.n = n_joints
         self.period_s = period_s
         self.links = plant_links(params, n_joints)
         self.gravity_m_s2 = effective_gravity_m_s2(params)
-        self._client = pybullet.connect(pybullet.DIRECT)
         try:
             self._body = self._load()
         except Exception:

@@ -23,9 +23,12 @@ from exo_hil.errors import ExoHilError
 
 #: command name -> module defining a click command object named ``command``
 COMMANDS: dict[str, str] = {
-    "config": "exo_hil.cli.config_cmd",
-    "busload": "exo_hil.cli.busload",
+    "run": "exo_hil.cli.run",
     "firmware": "exo_hil.cli.firmware",
+    "report": "exo_hil.cli.report",
+    "export": "exo_hil.cli.export",
+    "busload": "exo_hil.cli.busload",
+    "config": "exo_hil.cli.config_cmd",
 }
 
 

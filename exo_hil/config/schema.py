@@ -140,7 +140,11 @@ class EnvelopeConfig:
 class TrajectoryConfig:
     """Desired joint velocities y_d,i(t) = c_i (1 − cos(2π t / P_i)) (spec §6)."""
 
-    kind: str = setting("paper", "trajectory shape", choices=("paper",))
+    kind: str = setting(
+        "paper",
+        "paper: velocities c(1 − cos), positions unbounded; reciprocating: back and forth",
+        choices=("paper", "reciprocating"),
+    )
     amplitude_rad_s: tuple[float, ...] = per_joint(
         (
             0.1308996938995747,

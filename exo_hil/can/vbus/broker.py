@@ -41,9 +41,12 @@ from exo_hil.can.vbus.protocol import (
     F_FD,
     F_OWN,
     HEADER,
+    KIND_BATCH,
     LOCK_NAME,
     SOCK_BUF,
     SOCK_NAME,
+    pack_batch,
+    split_batch,
     vbus_dir,
 )
 
@@ -164,6 +167,7 @@ class Broker:
         self.listener: socket.socket | None = None
         self._lockf: Any = None
         self._dead: list[_Client] = []
+        self._coalesce: dict[int, list[bytes]] | None = None
 
     # -- lifecycle --------------------------------------------------------------
     def acquire(self, wait_s: float = 10.0) -> bool:
@@ -301,6 +305,10 @@ class Broker:
                 ch = c.channel
                 if ch is not None and HEADER.size <= len(pkt) <= HEADER.size + 64:
                     self._on_frame(ch, c, pkt)
+            elif pkt[0] == KIND_BATCH:
+                ch = c.channel
+                if ch is not None:
+                    self._on_batch(ch, c, pkt)
             elif pkt[:1] == b"{":
                 self._on_control(c, pkt)
             if self.clients.get(c.fd) is not c:
@@ -343,6 +351,21 @@ class Broker:
         for _ in range(copies):
             self._deliver(ch, pkt, sender)
 
+    def _on_batch(self, ch: _Channel, sender: _Client, pkt: bytes) -> None:
+        """Handle each frame of a batch in order; forward them to each client as one
+        batch datagram (frames that faults or timing delay still go on their own)."""
+        self._coalesce = {}
+        try:
+            for frame in split_batch(pkt):
+                if len(frame) <= HEADER.size + 64:
+                    self._on_frame(ch, sender, frame)
+        finally:
+            pending, self._coalesce = self._coalesce, None
+        for fd, packets in pending.items():
+            c = self.clients.get(fd)
+            if c is not None:
+                self._send(c, packets[0] if len(packets) == 1 else pack_batch(packets))
+
     def _deliver(self, ch: _Channel, pkt: bytes, sender: _Client | None) -> None:
         echo = None
         for m in ch.members:
@@ -357,6 +380,9 @@ class Broker:
         ch.delivered += len(ch.members) - (0 if sender is None or sender.own else 1)
 
     def _send(self, c: _Client, pkt: bytes) -> None:
+        if self._coalesce is not None:
+            self._coalesce.setdefault(c.fd, []).append(pkt)
+            return
         if c.outq:
             if len(c.outq) > _MAX_OUTQ:
                 _log.warning("dropping client %d: %d frames unread", c.fd, len(c.outq))

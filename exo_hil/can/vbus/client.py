@@ -8,6 +8,7 @@ the same user. The first client starts the broker (:mod:`exo_hil.can.vbus.broker
 
 from __future__ import annotations
 
+import collections
 import logging
 import os
 import select
@@ -63,6 +64,7 @@ class ExoVirtualBus(can.BusABC):
         self._poll = select.poll()
         self._poll.register(sock.fileno(), select.POLLIN)
         self._channel_name = name
+        self._backlog: collections.deque[bytes] = collections.deque()
         self._fd = bool(fd)
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self.channel_info = f"exovcan channel {name!r} (broker pid {reply.get('pid')})"
@@ -78,7 +80,23 @@ class ExoVirtualBus(can.BusABC):
         except OSError as err:
             raise can.CanOperationError(f"exovcan: send failed: {err}") from err
 
+    def send_batch(self, msgs: list[can.Message]) -> None:
+        """Send several frames as one datagram (delivered in order, back to back)."""
+        if len(msgs) == 1:
+            self.send(msgs[0])
+            return
+        if any(m.is_fd for m in msgs) and not self._fd:
+            raise can.CanOperationError("exovcan: CAN FD frame on a bus opened with fd=False")
+        if self._sock is None:
+            raise can.CanOperationError("exovcan: bus is shut down")
+        try:
+            self._send(protocol.pack_batch([protocol.pack_frame(m) for m in msgs]))
+        except OSError as err:
+            raise can.CanOperationError(f"exovcan: send failed: {err}") from err
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._backlog:
+            return protocol.unpack_frame(self._backlog.popleft(), self._channel_name), False
         if self._sock is None:
             raise can.CanOperationError("exovcan: bus is shut down")
         try:
@@ -95,7 +113,13 @@ class ExoVirtualBus(can.BusABC):
             raise can.CanOperationError(f"exovcan: receive failed: {err}") from err
         if not pkt:
             raise can.CanOperationError("exovcan: the broker closed the connection")
-        if pkt[0] != protocol.KIND_FRAME:
+        if pkt[0] == protocol.KIND_BATCH:
+            frames = protocol.split_batch(pkt)
+            if not frames:
+                return None, False
+            self._backlog.extend(frames[1:])
+            pkt = frames[0]
+        elif pkt[0] != protocol.KIND_FRAME:
             return None, False  # a late control reply
         return protocol.unpack_frame(pkt, self._channel_name), False
 

@@ -11,6 +11,10 @@ Packets (one per SEQPACKET datagram):
 - frame: ``struct "<BBIdB"`` = kind 1, flags, arbitration id, timestamp (s, epoch),
   DLC; then the payload bytes. Flags: 1 extended, 2 remote, 4 error, 8 FD, 16 BRS,
   32 ESI, 64 "your own frame" (set by the broker on the echo to the sender).
+- batch: kind 2, then for each frame its length (u8) and its frame packet. A batch
+  is delivered as the frames one after another, in order, with nothing of another
+  sender in between; it saves one process wake-up per frame (a cycle's statuses
+  travel as one datagram instead of five).
 - control: a JSON object (first byte ``{``), request and reply.
 """
 
@@ -40,6 +44,7 @@ SPAWN_LOCK_NAME = "spawn.lock"
 LOG_NAME = "broker.log"
 
 KIND_FRAME = 1
+KIND_BATCH = 2
 F_EXT, F_RTR, F_ERR, F_FD, F_BRS, F_ESI, F_OWN = 1, 2, 4, 8, 16, 32, 64
 HEADER = struct.Struct("<BBIdB")
 MAX_PACKET = HEADER.size + 64
@@ -84,6 +89,28 @@ def pack_frame(msg: can.Message, extra_flags: int = 0) -> bytes:
             flags |= F_ESI
     ts = msg.timestamp or time.time()
     return HEADER.pack(KIND_FRAME, flags, msg.arbitration_id, ts, msg.dlc) + bytes(msg.data)
+
+
+def pack_batch(packets: list[bytes]) -> bytes:
+    """A batch packet of already packed frame packets."""
+    parts = [b"\x02"]
+    for pkt in packets:
+        parts.append(bytes((len(pkt),)))
+        parts.append(pkt)
+    return b"".join(parts)
+
+
+def split_batch(pkt: bytes) -> list[bytes]:
+    """The frame packets of a batch packet (a malformed tail is ignored)."""
+    out = []
+    i, end = 1, len(pkt)
+    while i < end:
+        n = pkt[i]
+        if n < HEADER.size or i + 1 + n > end:
+            break
+        out.append(pkt[i + 1 : i + 1 + n])
+        i += 1 + n
+    return out
 
 
 def unpack_frame(pkt: bytes, channel: str | None = None) -> can.Message:

@@ -1,0 +1,1 @@
+"""Reviewing sessions: reading MCAP logs, tracking RMS, limits audits, figures."""

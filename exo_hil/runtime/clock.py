@@ -1,0 +1,104 @@
+"""Session clocks: lockstep (as fast as the drives answer) and realtime (wall clock).
+
+A clock decides when cycle ``k`` may start and measures how late it started. The
+realtime clock sleeps until shortly before the cycle's scheduled start and spins the
+rest of the way, which keeps cycle-start jitter in the tens of microseconds on an
+idle core; a cycle that starts more than one period late is an *overrun* (its
+schedule slot is lost; the clock does not try to catch up by bunching cycles).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+
+@dataclass
+class TimingStats:
+    """Cycle-start lateness and overruns of a session."""
+
+    overruns: int = 0
+    jitter_s: list[float] = field(default_factory=list)
+
+    def percentile(self, p: float) -> float:
+        """The p-th percentile (0..100) of cycle-start jitter, in seconds."""
+        if not self.jitter_s:
+            return 0.0
+        values = sorted(self.jitter_s)
+        k = min(len(values) - 1, max(0, round(p / 100 * (len(values) - 1))))
+        return values[k]
+
+
+class Clock(Protocol):
+    """When cycles start."""
+
+    period_s: float
+    stats: TimingStats
+
+    def start(self) -> None: ...
+
+    def wait_cycle(self, k: int) -> float:
+        """Block until cycle ``k`` may start; return its lateness in seconds."""
+        ...
+
+
+class LockstepClock:
+    """Cycles start as soon as the previous one is done (deterministic sessions)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.stats = TimingStats()
+
+    def start(self) -> None:
+        """Nothing to align to."""
+
+    def wait_cycle(self, k: int) -> float:
+        """Return at once: lockstep time is the cycle count."""
+        return 0.0
+
+
+class RealtimeClock:
+    """Cycles paced by the wall clock at ``period_s``."""
+
+    #: sleep until this long before the deadline, then spin
+    spin_s = 300e-6
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.stats = TimingStats()
+        self._t0 = 0.0
+        self._skipped = 0
+
+    def start(self) -> None:
+        """Cycle 0 starts now."""
+        self._t0 = time.perf_counter()
+        self._skipped = 0
+
+    def wait_cycle(self, k: int) -> float:
+        """Sleep/spin until cycle ``k``'s slot; count an overrun when it is already past."""
+        target = self._t0 + (k + self._skipped) * self.period_s
+        now = time.perf_counter()
+        if now - target > self.period_s:
+            # overrun: the previous cycle ate this slot; re-align to the next slot
+            lost = int((now - target) / self.period_s)
+            self.stats.overruns += 1
+            self._skipped += lost
+            target += lost * self.period_s
+        remaining = target - now
+        if remaining > self.spin_s:
+            time.sleep(remaining - self.spin_s)
+        while True:
+            now = time.perf_counter()
+            if now >= target:
+                break
+        late = now - target
+        self.stats.jitter_s.append(late)
+        return late
+
+
+def make_clock(kind: str, period_s: float) -> LockstepClock | RealtimeClock:
+    """The clock named ``kind`` (``lockstep`` or ``realtime``)."""
+    if kind == "realtime":
+        return RealtimeClock(period_s)
+    return LockstepClock(period_s)

@@ -1,0 +1,86 @@
+"""Building the configured controller: config sections → :func:`make_controller` kwargs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exo_hil.config.schema import Config
+from exo_hil.control import Controller, Envelope, make_controller
+from exo_hil.control.rigid_body import RobotModel
+
+
+def actuator_limits(cfg: Config) -> dict[str, tuple[float, ...]]:
+    """The actuator box of eq. (11): amplitude in N·m, increments in N·m per sample."""
+    period = cfg.timing.period_s
+    lim = cfg.limits
+    return {
+        "u_min": lim.torque_min_nm,
+        "u_max": lim.torque_max_nm,
+        "du_min": tuple(r * period for r in lim.rate_min_nm_s),
+        "du_max": tuple(r * period for r in lim.rate_max_nm_s),
+    }
+
+
+def nominal_model(cfg: Config) -> RobotModel:
+    """The model-based baseline's *nominal* model: the plant's URDF with every link's
+    inertial parameters scaled by a seeded random factor in [1 − e, 1 + e]."""
+    from exo_hil.control.urdf import parse_urdf
+    from firmware_sim.plant import effective_gravity_m_s2, urdf_for
+
+    g = effective_gravity_m_s2(cfg.plant)
+    exact = parse_urdf(urdf_for(cfg.plant, cfg.robot.n), gravity=(0.0, 0.0, -g))
+    asmc = cfg.controller.asmc
+    return exact.perturbed(asmc.model_error, np.random.default_rng(asmc.model_seed))
+
+
+def build_controller(cfg: Config, name: str | None = None) -> Controller:
+    """The controller ``name`` (default: the configured one) with its configured gains."""
+    name = name or cfg.controller.name
+    n = cfg.robot.n
+    limits = actuator_limits(cfg)
+    c = cfg.controller
+    if name == "mfacc":
+        m = c.mfacc
+        envelope = None
+        if cfg.envelope.enabled:
+            env = cfg.envelope
+            envelope = Envelope(
+                velocity_min=tuple(-v for v in env.velocity_max_rad_s),
+                velocity_max=env.velocity_max_rad_s,
+                position_min=env.position_min_rad,
+                position_max=env.position_max_rad,
+                period_s=cfg.timing.period_s,
+                penalty=env.penalty,
+            )
+        params: dict[str, object] = {
+            "rho": m.rho,
+            "theta": m.theta,
+            "zeta": m.zeta,
+            "lam": m.lam,
+            "b": m.b,
+            "gamma": m.gamma,
+            "psi1_0": m.psi1_0 * np.eye(n),
+            "psi2_0": m.psi2_0 * np.eye(n),
+            "qp": c.qp,
+            "hildreth_iter_max": m.hildreth_iter_max,
+            "hildreth_eps0": m.hildreth_eps0,
+        }
+        return make_controller(name, n, params, limits=limits, envelope=envelope)
+    if name == "mfac":
+        f = c.mfac
+        params = {"rho": f.rho, "theta": f.theta, "zeta": f.zeta, "lam": f.lam, "b": f.b}
+        return make_controller(name, n, params, limits=limits)
+    if name == "observer-mfac":
+        o = c.observer_mfac
+        params = {
+            "rho": o.rho,
+            "theta": o.theta,
+            "zeta": o.zeta,
+            "lam": o.lam,
+            "k_obs": o.observer_gain,
+            "eta": o.eta,
+        }
+        return make_controller(name, n, params, limits=limits)
+    a = c.asmc
+    params = {"lam": a.lam, "k_d": a.kd, "gamma_a": a.gamma_a, "period_s": cfg.timing.period_s}
+    return make_controller(name, n, params, limits=limits, model=nominal_model(cfg))

@@ -1,0 +1,62 @@
+"""A minimal in-process CAN bus pair for running master and drives in one thread.
+
+python-can's ``virtual`` interface deep-copies every frame for every receiver (≈6 µs
+a frame); here a frame sent on one end is queued, as is, at the other end. It is a
+real ``can.BusABC``, so the master and the virtual exoskeleton use it as any bus.
+Frames are not copied: neither side mutates a frame after sending it.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from typing import Any
+
+import can
+
+
+class LoopbackBus(can.BusABC):
+    """One end of a point-to-point in-process bus; see :func:`loopback_pair`."""
+
+    def __init__(self, channel: str = "loopback", *, fd: bool = True, **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        self.channel_info = f"in-process loopback {channel}"
+        self._protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
+        self._queue: collections.deque[can.Message] = collections.deque()
+        self._peer: LoopbackBus | None = None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Queue ``msg`` at the other end, timestamped now."""
+        peer = self._peer
+        if peer is None:
+            raise can.CanOperationError("loopback bus has no peer (shut down?)")
+        msg.timestamp = time.time()
+        peer._queue.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        queue = self._queue
+        if queue:
+            return queue.popleft(), False
+        if timeout is None or timeout > 0:
+            deadline = time.monotonic() + (timeout if timeout is not None else 1e9)
+            while not queue:
+                if time.monotonic() >= deadline:
+                    return None, False
+                time.sleep(50e-6)
+            return queue.popleft(), False
+        return None, False
+
+    def shutdown(self) -> None:
+        """Disconnect both ends."""
+        if self._peer is not None:
+            self._peer._peer = None
+            self._peer = None
+        super().shutdown()
+
+
+def loopback_pair(channel: str = "loopback", *, fd: bool = True) -> tuple[LoopbackBus, LoopbackBus]:
+    """Two connected bus ends: what one sends, the other receives."""
+    a = LoopbackBus(channel, fd=fd)
+    b = LoopbackBus(channel, fd=fd)
+    a._peer, b._peer = b, a
+    return a, b

@@ -1,0 +1,311 @@
+"""The drive master: speaks the exo-hil protocol to a set of drives over one bus.
+
+It knows the protocol (SYNC, torque commands, statuses, heartbeats, parameters,
+e-stop) but not the control law: the session (:mod:`exo_hil.runtime.session`) feeds
+it torques and reads back what the drives report. Every frame it sends or receives
+is handed to an optional ``can.Listener`` (the session recorder), so the log sees
+both directions of the bus.
+
+Received frames are checked by the shared codec (DLC, CRC, ranges) and by a
+per-id :class:`~exo_hil.can.e2e.CounterMonitor` (stale and repeated counters); a
+frame that fails is counted and dropped, never used.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+
+from exo_hil.can.codec import Codec
+from exo_hil.can.e2e import CounterMonitor
+from exo_hil.can.messages import (
+    ControlWord,
+    DriveState,
+    DriveStatus,
+    Emergency,
+    EStop,
+    Heartbeat,
+    Param,
+    ParamRequest,
+    ParamResponse,
+    ParamStatus,
+    StopReason,
+    Sync,
+    TorqueCommand,
+    TorqueSetpoint,
+)
+from exo_hil.errors import FrameError, SessionError
+
+log = logging.getLogger(__name__)
+
+#: frame ids the master accepts (drive -> master); anything else is ignored quietly
+_DRIVE_ID_BASES = (0x080, 0x180, 0x580, 0x700)
+
+
+class StatusTimeoutError(SessionError):
+    """Drives did not answer a SYNC in time (a dead or silent node)."""
+
+    exit_code = 5
+
+
+class HeartbeatTimeoutError(SessionError):
+    """Drives that never showed up on the bus."""
+
+    exit_code = 5
+
+
+class ParamTimeoutError(SessionError):
+    """A drive that did not answer a parameter request."""
+
+    exit_code = 5
+
+
+@dataclass
+class MasterCounters:
+    """What the master saw on the bus (for the summary and the log)."""
+
+    frames_sent: int = 0
+    frames_received: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    consecutive_rejects: int = 0
+    emergencies: list[Emergency] = field(default_factory=list)
+
+    def reject(self, err: FrameError) -> None:
+        """Count one rejected frame under its check's name."""
+        name = type(err).__name__
+        self.rejected[name] = self.rejected.get(name, 0) + 1
+        self.consecutive_rejects += 1
+
+    @property
+    def rejected_total(self) -> int:
+        """Rejected frames of every kind."""
+        return sum(self.rejected.values())
+
+
+class DriveMaster:
+    """Protocol master for the drives ``node_ids`` on ``bus``.
+
+    Parameters
+    ----------
+    bus
+        Any python-can bus.
+    codec
+        The shared codec of the bus's DBC.
+    node_ids
+        The drives this master controls, in joint order.
+    listener
+        Receives every frame sent and received (e.g. the MCAP recorder).
+    service
+        Called after every send and while waiting, in the in-process mode, to let
+        the virtual exoskeleton (running in the same thread) handle the frames.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        node_ids: Sequence[int],
+        *,
+        listener: can.Listener | None = None,
+        service: Callable[[], object] | None = None,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.node_ids = tuple(node_ids)
+        self._index = {node: i for i, node in enumerate(self.node_ids)}
+        self.listener = listener
+        self.service = service
+        self._now = monotonic
+        self._modulus = codec.counter_modulus
+        self._tx_counter = {"sync": 0, "cmd": 0, "estop": 0, "param": 0}
+        self._monitor = CounterMonitor(codec.counter_modulus)
+        self.counters = MasterCounters()
+        self.statuses: list[DriveStatus | None] = [None] * len(self.node_ids)
+        self.heartbeats: dict[int, Heartbeat] = {}
+        self.param_responses: dict[tuple[int, Param], ParamResponse] = {}
+        self.last_command_counter = 0
+        #: buses that can send several frames in one go (exovcan) save a wake-up each
+        self._send_batch: Callable[[list[can.Message]], None] | None = getattr(
+            bus, "send_batch", None
+        )
+
+    # ------------------------------------------------------------------ sending
+    def _next(self, kind: str) -> int:
+        value = self._tx_counter[kind]
+        self._tx_counter[kind] = (value + 1) % self._modulus
+        return value
+
+    def _send_frames(self, frames: Sequence[can.Message]) -> None:
+        listener = self.listener
+        if self._send_batch is not None and len(frames) > 1:
+            self._send_batch(list(frames))
+        else:
+            send = self.bus.send
+            for frame in frames:
+                send(frame)
+        if listener is not None:
+            for frame in frames:
+                frame.is_rx = False  # python-can's default is rx; the log tells directions
+                listener.on_message_received(frame)
+        self.counters.frames_sent += len(frames)
+        if self.service is not None:
+            self.service()
+
+    def send_sync(self) -> None:
+        """Start a cycle: every drive samples, answers and applies its last command."""
+        self._send_frames(self.codec.encode(Sync(counter=self._next("sync"))))
+
+    def send_torques(
+        self,
+        torques_nm: Sequence[float],
+        control: ControlWord | Sequence[ControlWord],
+        *,
+        then_sync: bool = False,
+    ) -> int:
+        """Send one torque setpoint and control word per joint; return the counter used.
+
+        With ``then_sync`` the next cycle's SYNC follows in the same transmission.
+        """
+        controls = (
+            [control] * len(self.node_ids) if isinstance(control, ControlWord) else list(control)
+        )
+        setpoints = tuple(
+            TorqueSetpoint(node=node, torque_nm=float(tau), control=ctl)
+            for node, tau, ctl in zip(self.node_ids, torques_nm, controls, strict=True)
+        )
+        counter = self._next("cmd")
+        frames = self.codec.encode(TorqueCommand(counter=counter, setpoints=setpoints))
+        if then_sync:
+            frames += self.codec.encode(Sync(counter=self._next("sync")))
+        self._send_frames(frames)
+        self.last_command_counter = counter
+        return counter
+
+    def send_estop(self, reason: StopReason) -> None:
+        """Broadcast the emergency stop (highest-priority frame)."""
+        self._send_frames(self.codec.encode(EStop(reason=reason, counter=self._next("estop"))))
+
+    # ---------------------------------------------------------------- receiving
+    def _handle(self, frame: can.Message) -> None:
+        fid = frame.arbitration_id
+        if frame.is_error_frame or (fid & 0x780) not in _DRIVE_ID_BASES or (fid & 0x7F) == 0:
+            return  # not from a drive: another master's traffic, or our own echo
+        if self.listener is not None:
+            self.listener.on_message_received(frame)
+        self.counters.frames_received += 1
+        try:
+            msg = self.codec.decode(frame)
+            self._monitor.check(fid, msg.counter)
+        except FrameError as err:
+            self.counters.reject(err)
+            log.debug("rejected frame 0x%03X: %s", fid, err)
+            return
+        self.counters.consecutive_rejects = 0
+        if isinstance(msg, DriveStatus):
+            i = self._index.get(msg.node)
+            if i is not None:
+                self.statuses[i] = msg
+        elif isinstance(msg, Heartbeat):
+            self.heartbeats[msg.node] = msg
+        elif isinstance(msg, Emergency):
+            self.counters.emergencies.append(msg)
+            log.warning(
+                "drive %d emergency: faults %s, state %s",
+                msg.node,
+                msg.faults.name or int(msg.faults),
+                msg.state.name,
+            )
+        elif isinstance(msg, ParamResponse):
+            self.param_responses[(msg.node, msg.param)] = msg
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Handle every frame already received (waiting up to ``timeout_s`` for one)."""
+        handled = 0
+        frame = self.bus.recv(timeout=timeout_s)
+        while frame is not None:
+            self._handle(frame)
+            handled += 1
+            frame = self.bus.recv(timeout=0.0)
+        return handled
+
+    def _wait(self, done: Callable[[], bool], timeout_s: float, step_s: float = 0.002) -> bool:
+        deadline = self._now() + timeout_s
+        while not done():
+            remaining = deadline - self._now()
+            if remaining <= 0:
+                return done()
+            if self.service is not None:
+                self.service()
+                self.poll(0.0)
+                if not done():
+                    time.sleep(min(step_s, remaining) / 10)
+            else:
+                self.poll(min(step_s, remaining))
+        return True
+
+    def collect_statuses(self, timeout_s: float) -> list[DriveStatus]:
+        """Wait for this cycle's status of every drive (call after :meth:`send_sync`)."""
+        self.statuses = [None] * len(self.node_ids)
+        statuses = self.statuses
+
+        def complete() -> bool:
+            return all(s is not None for s in self.statuses)
+
+        # fast path: in lockstep the answers are usually already queued
+        self.poll(0.0)
+        if not all(s is not None for s in statuses) and not self._wait(complete, timeout_s):
+            missing = [n for n, s in zip(self.node_ids, self.statuses, strict=True) if s is None]
+            raise StatusTimeoutError(
+                f"no status from drive(s) {missing} within {timeout_s * 1e3:.0f} ms of SYNC"
+            )
+        return [s for s in self.statuses if s is not None]
+
+    # ------------------------------------------------------------------ phases
+    def wait_for_drives(self, timeout_s: float, sync_period_s: float) -> None:
+        """Wait until every drive has shown up (heartbeat or status).
+
+        SYNCs are sent every ``sync_period_s`` meanwhile, so drives that only speak on
+        SYNC (a lockstep virtual exoskeleton) answer too.
+        """
+        seen: set[int] = set()
+        deadline = self._now() + timeout_s
+        while True:
+            self.statuses = [None] * len(self.node_ids)
+            self.send_sync()
+            self._wait(lambda: False, sync_period_s)
+            seen |= set(self.heartbeats)
+            seen |= {n for n, s in zip(self.node_ids, self.statuses, strict=True) if s}
+            missing = [n for n in self.node_ids if n not in seen]
+            if not missing:
+                return
+            if self._now() >= deadline:
+                raise HeartbeatTimeoutError(
+                    f"drive(s) {missing} did not answer within {timeout_s:g} s "
+                    f"(expected heartbeats or statuses from nodes {list(self.node_ids)})"
+                )
+
+    def read_param(self, node: int, param: Param, timeout_s: float = 0.5) -> float:
+        """Read one drive parameter; :class:`ParamTimeoutError` if it does not answer."""
+        key = (node, param)
+        self.param_responses.pop(key, None)
+        request = ParamRequest(
+            node=node, param=param, write=False, value=0.0, counter=self._next("param")
+        )
+        self._send_frames(self.codec.encode(request))
+        if not self._wait(lambda: key in self.param_responses, timeout_s):
+            raise ParamTimeoutError(
+                f"drive {node} did not answer a read of {param.name} within {timeout_s:g} s"
+            )
+        response = self.param_responses[key]
+        if response.status is not ParamStatus.OK:
+            raise SessionError(f"drive {node} refused to read {param.name}: {response.status.name}")
+        return response.value
+
+    def states(self) -> list[DriveState | None]:
+        """The drive states from the latest statuses (None where none arrived)."""
+        return [s.state if s is not None else None for s in self.statuses]

@@ -1,0 +1,111 @@
+"""Reference trajectories: desired joint positions, velocities and accelerations.
+
+The paper's therapy profile (spec §6) prescribes joint *velocities*::
+
+    y_d,i(t) = c_i (1 − cos(2π t / P_i))
+    q_d,i(t) = q_i(0) + c_i t − c_i P_i / (2π) · sin(2π t / P_i)
+
+These velocities are never negative, so the positions grow without bound (joint 5
+travels c_5 · 20 s ≈ 15.7 rad in a 20 s run): the paper's plant had unbounded joints.
+``reciprocating`` keeps the same speeds and periods but moves back and forth within a
+range of motion::
+
+    q_d,i(t) = q_i(0) + c_i P_i / (2π) · (1 − cos(2π t / P_i)),   y_d,i(t) = c_i sin(2π t / P_i)
+
+A smooth move between two poses (quintic, zero velocity and acceleration at both
+ends) brings the arm to the start pose before a run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Desired state at one instant; arrays of shape (n,)."""
+
+    q_rad: FloatArray
+    dq_rad_s: FloatArray
+    ddq_rad_s2: FloatArray
+
+
+class Trajectory(Protocol):
+    """A reference defined for t >= 0."""
+
+    @property
+    def duration_s(self) -> float: ...
+
+    def at(self, t_s: float) -> Reference: ...
+
+
+@dataclass(frozen=True)
+class CosineVelocityProfile:
+    """The paper's (``kind="paper"``) or the reciprocating therapy profile."""
+
+    q0_rad: FloatArray
+    amplitude_rad_s: FloatArray
+    period_s: FloatArray
+    duration_s: float
+    reciprocating: bool = False
+
+    def at(self, t_s: float) -> Reference:
+        """Reference at time ``t_s`` (seconds from the start of the run)."""
+        c, p = self.amplitude_rad_s, self.period_s
+        w = 2.0 * math.pi / p
+        phase = w * t_s
+        sin, cos = np.sin(phase), np.cos(phase)
+        if self.reciprocating:
+            q = self.q0_rad + c / w * (1.0 - cos)
+            dq = c * sin
+            ddq = c * w * cos
+        else:
+            q = self.q0_rad + c * t_s - c / w * sin
+            dq = c * (1.0 - cos)
+            ddq = c * w * sin
+        return Reference(q, dq, ddq)
+
+
+@dataclass(frozen=True)
+class QuinticMove:
+    """Point-to-point move with zero velocity and acceleration at both ends."""
+
+    q_start_rad: FloatArray
+    q_end_rad: FloatArray
+    duration_s: float
+
+    def at(self, t_s: float) -> Reference:
+        """Reference at time ``t_s`` from the start of the move (held after the end)."""
+        d = self.q_end_rad - self.q_start_rad
+        if self.duration_s <= 0.0:
+            zero = np.zeros_like(d)
+            return Reference(self.q_end_rad.copy(), zero, zero.copy())
+        tau = min(max(t_s / self.duration_s, 0.0), 1.0)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.duration_s
+        dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / self.duration_s**2
+        return Reference(self.q_start_rad + s * d, ds * d, dds * d)
+
+
+def therapy_trajectory(
+    kind: str,
+    q0_rad: FloatArray,
+    amplitude_rad_s: FloatArray,
+    period_s: FloatArray,
+    duration_s: float,
+) -> CosineVelocityProfile:
+    """The configured therapy trajectory (``kind`` is ``"paper"`` or ``"reciprocating"``)."""
+    return CosineVelocityProfile(
+        q0_rad=np.asarray(q0_rad, dtype=float),
+        amplitude_rad_s=np.asarray(amplitude_rad_s, dtype=float),
+        period_s=np.asarray(period_s, dtype=float),
+        duration_s=duration_s,
+        reciprocating=kind == "reciprocating",
+    )
