@@ -512,7 +512,11 @@ class Session:
             rate = float(np.min(np.minimum(-self._du_min, self._du_max)))
             cycles = math.ceil(float(np.max(np.abs(self._u_prev))) / rate) + 20
             for _ in range(cycles):
-                self.master.send_torques([0.0] * self.n, ControlWord.QUICK_STOP)
+                # the drives ramp down on their own; the commanded torque ramps too, so
+                # that no frame on the bus ever asks for a step beyond the rate limit
+                u = np.clip(0.0, self._u_prev + self._du_min, self._u_prev + self._du_max)
+                self.master.send_torques(u.tolist(), ControlWord.QUICK_STOP)
+                self._u_prev = u
                 self._sync_and_read()
                 if all(
                     s in (DriveState.QUICK_STOP, DriveState.FAULT, DriveState.DISABLED)

@@ -1,0 +1,92 @@
+"""The MCAP recorder: the lean writer's files are standard MCAP, truncation is handled."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import can
+from mcap.reader import make_reader
+
+from exo_hil.report.logfile import read_log
+from exo_hil.runtime.mcap_writer import LeanMcapWriter
+from exo_hil.runtime.recorder import SCHEMAS, TOPICS, SessionRecorder
+
+
+def test_lean_writer_output_is_read_by_the_mcap_library() -> None:
+    buf = io.BytesIO()
+    w = LeanMcapWriter(buf, chunk_size=4096)
+    w.start()
+    schema = w.register_schema("s", "jsonschema", b"{}")
+    a = w.register_channel("/a", "json", schema)
+    b = w.register_channel("/b", "json", schema)
+    w.add_metadata("meta", {"k": "v"})
+    w.add_attachment(1, 2, "x.txt", "text/plain", b"hello")
+    for i in range(3000):
+        w.add_message(a if i % 3 else b, 1000 + i, json.dumps({"i": i}).encode(), 1000 + i, i)
+    w.finish()
+    buf.seek(0)
+    reader = make_reader(buf)
+    summary = reader.get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == 3000
+    assert summary.statistics.channel_message_counts == {a: 2000, b: 1000}
+    assert summary.statistics.chunk_count > 1
+    messages = [json.loads(m.data)["i"] for _, _, m in reader.iter_messages(log_time_order=True)]
+    assert messages == list(range(3000))
+    assert [x.name for x in reader.iter_attachments()] == ["x.txt"]
+    assert next(iter(reader.iter_metadata())).metadata == {"k": "v"}
+    # indexed reads use the chunk and message indexes
+    only_b = list(reader.iter_messages(topics=["/b"]))
+    assert len(only_b) == 1000
+
+
+def _record_session(path: Path, frames: int, *, finish: bool) -> SessionRecorder:
+    rec = SessionRecorder(path, ["j1", "j2"], chunk_size=4096, clock_ns=lambda: 5)
+    rec.add_metadata("exo_hil.config", {"name": "t", "toml": "name = 't'\n"})
+    for i in range(frames):
+        msg = can.Message(arbitration_id=0x181, data=bytes([i % 256] * 16), is_fd=True)
+        rec.on_message_received(msg)
+        rec.joint_state("/joint_states", 10 + i, [0.1, 0.2], [1.0, 2.0], [0.0, 0.5])
+    if finish:
+        rec.close()
+    return rec
+
+
+def test_recorder_writes_every_channel_with_json_schemas(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    rec = _record_session(path, 10, finish=False)
+    rec.event(7, "warning", "something happened")
+    rec.record("/timing", 8, {"cycle": 1, "phase": "run", "cycle_time_s": 1e-3})
+    rec.close()
+    reader = make_reader(path.open("rb"))
+    summary = reader.get_summary()
+    assert summary is not None
+    topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert topics == TOPICS
+    for schema in summary.schemas.values():
+        assert schema.encoding == "jsonschema"
+        assert json.loads(schema.data) == SCHEMAS[schema.name]
+    log = read_log(path)
+    assert not log.truncated
+    frame = log.messages("/can")[0][1]
+    assert frame["id"] == 0x181 and frame["fd"] is True and frame["dlc"] == 16
+    state = log.messages("/joint_states")[3][1]
+    assert state["name"] == ["j1", "j2"] and state["velocity"] == [1.0, 2.0]
+    assert log.messages("/events")[0][1]["level"] == 3
+
+
+def test_a_killed_recorder_loses_at_most_its_open_chunk(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    rec = _record_session(path, 2000, finish=False)
+    rec._file.flush()  # what the OS has when the process dies: the complete chunks
+    data = path.read_bytes()
+    assert len(data) > 4096
+    log = read_log(path)
+    assert log.truncated
+    assert log.metadata["exo_hil.config"]["name"] == "t"
+    kept = len(log.messages("/can"))
+    # one chunk of 4 KiB holds a few dozen of these messages
+    assert 2000 - kept < 60
+    assert kept > 0
