@@ -173,6 +173,9 @@ class SessionRecorder(can.Listener):
         Names of the joints, for the ``foxglove.JointState`` channels.
     clock_ns
         Gives the log time of a frame (the session's clock, in ns).
+    reference_writer
+        Write with the ``mcap`` package's own Writer instead of the lean one (same
+        file content; ≈ 3× slower per message; for benchmarks and cross-checks).
     """
 
     def __init__(
@@ -183,6 +186,7 @@ class SessionRecorder(can.Listener):
         chunk_size: int = 65536,
         compression: str = "zstd",
         clock_ns: Any = None,
+        reference_writer: bool = False,
     ) -> None:
         self.path = Path(path)
         try:
@@ -190,11 +194,22 @@ class SessionRecorder(can.Listener):
             self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         except OSError as err:
             raise LogFileError(f"{self.path}: cannot create the session log: {err}") from err
-        self._writer = LeanMcapWriter(
-            self._file,
-            chunk_size=chunk_size,
-            compression="" if compression == "none" else compression,
-        )
+        self._writer: Any
+        if reference_writer:
+            from mcap.writer import CompressionType, Writer
+
+            kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
+            self._writer = Writer(
+                self._file,
+                chunk_size=chunk_size,
+                compression=kinds.get(compression, CompressionType.NONE),
+            )
+        else:
+            self._writer = LeanMcapWriter(
+                self._file,
+                chunk_size=chunk_size,
+                compression="" if compression == "none" else compression,
+            )
         self._writer.start(profile="", library="exo-hil")
         schema_ids = {
             name: self._writer.register_schema(

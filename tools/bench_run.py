@@ -1,0 +1,128 @@
+"""Benchmark of whole HIL sessions (issue 6 targets), against a naive loop in the same run.
+
+    python tools/bench_run.py [--duration 20] [--realtime-s 60] [--skip-realtime]
+
+Rows:
+
+- ``cross-process``: the default session (``exo-hil run``: 5-DOF Example 3, lockstep,
+  MCAP logging) with the virtual exoskeleton in its own process on ``exovcan``.
+  Target: ≥ 5× faster than real time.
+- ``in-process``: the same with the exoskeleton in this process on the loopback bus.
+  Target: ≥ 20× faster than real time.
+- ``naive in-process``: the same session assembled from naive parts: cantools strict
+  encode/decode for every frame (the codec's reference path), python-can's
+  ``virtual`` bus, and the ``mcap`` package's own Writer.
+- ``realtime``: ``--clock realtime`` cross-process for ``--realtime-s`` seconds.
+  Targets: cycle-start jitter p99 ≤ 200 µs, overruns ≤ 0.1 %.
+
+The realtime factor is over the trajectory phase (simulated time / wall time of the
+run phase); the total wall time of the command, including start-up, is shown too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import can
+
+from exo_hil.can.codec import Codec
+from exo_hil.config import load_config
+from exo_hil.config.schema import Config
+from exo_hil.runtime.clock import make_clock
+from exo_hil.runtime.controllers import build_controller
+from exo_hil.runtime.master import DriveMaster
+from exo_hil.runtime.recorder import SessionRecorder
+from exo_hil.runtime.runner import RunOptions, run_session
+from exo_hil.runtime.session import Session, SessionResult
+
+
+def naive_session(cfg: Config, log: Path) -> SessionResult:
+    """The default session from naive parts (see the module docstring)."""
+    from firmware_sim.exoskeleton import VirtualExoskeleton
+
+    codec = Codec.load(cfg.bus.dbc, fast=False)
+    channel = f"bench-{os.getpid()}"
+    bus_master = can.Bus(interface="virtual", channel=channel, protocol=can.CanProtocol.CAN_FD)
+    bus_drives = can.Bus(interface="virtual", channel=channel, protocol=can.CanProtocol.CAN_FD)
+    exo = VirtualExoskeleton(bus_drives, codec, cfg, clock="lockstep", seed=cfg.session.seed)
+    recorder = SessionRecorder(log, cfg.robot.joints, reference_writer=True)
+    master = DriveMaster(bus_master, codec, cfg.robot.node_ids, listener=recorder, service=exo.poll)
+    session = Session(
+        cfg, master, build_controller(cfg), recorder, make_clock("lockstep", cfg.timing.period_s)
+    )
+    recorder._clock_ns = session.now_ns
+    try:
+        return session.run()
+    finally:
+        recorder.close()
+        exo.close()
+        bus_master.shutdown()
+        bus_drives.shutdown()
+
+
+def _row(name: str, res: SessionResult, wall: float, target: str) -> str:
+    rf = res.sim_s / wall if wall else 0.0
+    run_rf = (res.run_cycles * 1e-3) / res.run_wall_s if res.run_wall_s else 0.0
+    per_cycle = res.run_wall_s / res.run_cycles * 1e6 if res.run_cycles else 0.0
+    return (
+        f"{name:<20} {res.reason[:22]:<22} {wall:>8.2f} {per_cycle:>10.0f} {run_rf:>8.1f}x"
+        f" {rf:>8.1f}x  {target}"
+    )
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=20.0)
+    parser.add_argument("--realtime-s", type=float, default=60.0)
+    parser.add_argument("--skip-realtime", action="store_true")
+    args = parser.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench-run-"))
+    os.environ.setdefault("EXOHIL_VBUS_DIR", str(Path("/tmp") / f"exobench-{os.getpid()}"))
+    cfg = load_config(None, overrides={"timing.duration_s": args.duration})
+    print(f"{args.duration:g} s sessions of {cfg.name} ({cfg.robot.n} joints), lockstep, logged")
+    header = (
+        f"{'variant':<20} {'result':<22} {'wall s':>8} {'µs/cycle':>10} {'run RTF':>9}"
+        f" {'all RTF':>9}  target"
+    )
+    print(header)
+    print("-" * len(header))
+    rows: list[tuple[str, SessionResult, float]] = []
+    for name, sim in (("cross-process", "process"), ("in-process", "inprocess")):
+        t0 = time.perf_counter()
+        res = run_session(cfg, RunOptions(log_path=tmp / f"{sim}.mcap", sim=sim))
+        wall = time.perf_counter() - t0
+        target = "≥ 5× real time (≤ 4 s)" if sim == "process" else "≥ 20× real time"
+        print(_row(name, res, wall, target), flush=True)
+        rows.append((name, res, wall))
+    t0 = time.perf_counter()
+    naive = naive_session(cfg, tmp / "naive.mcap")
+    wall = time.perf_counter() - t0
+    print(_row("naive in-process", naive, wall, "baseline"), flush=True)
+    inproc = rows[1][1]
+    if naive.run_wall_s and inproc.run_wall_s:
+        print(f"in-process vs naive: {naive.run_wall_s / inproc.run_wall_s:.2f}× faster per cycle")
+    if not args.skip_realtime:
+        rt_cfg = load_config(
+            None, overrides={"timing.duration_s": args.realtime_s, "timing.clock": "realtime"}
+        )
+        t0 = time.perf_counter()
+        res = run_session(rt_cfg, RunOptions(log_path=tmp / "realtime.mcap", sim="process"))
+        wall = time.perf_counter() - t0
+        cycles = max(res.cycles, 1)
+        print(
+            f"realtime {args.realtime_s:g} s: {res.reason}; cycle-start jitter p50"
+            f" {res.jitter_p50_s * 1e6:.0f} µs, p99 {res.jitter_p99_s * 1e6:.0f} µs"
+            f" (target ≤ 200 µs); overruns {res.overruns} of {cycles}"
+            f" = {res.overruns / cycles * 100:.3f} % (target ≤ 0.1 %); wall {wall:.1f} s"
+        )
+    print(f"logs in {tmp}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
