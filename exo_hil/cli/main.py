@@ -27,6 +27,8 @@ COMMANDS: dict[str, str] = {
     "firmware": "exo_hil.cli.firmware",
     "report": "exo_hil.cli.report",
     "export": "exo_hil.cli.export",
+    "conformance": "exo_hil.cli.conformance",
+    "reproduce": "exo_hil.cli.reproduce",
     "busload": "exo_hil.cli.busload",
     "config": "exo_hil.cli.config_cmd",
 }

@@ -41,7 +41,11 @@ def format_summary(res: SessionResult) -> str:
         ("limit violations", str(res.limit_violations)),
         ("frames sent / received", f"{res.frames_sent} / {res.frames_received}"),
         ("frames rejected", f"{rejected} {res.rejected_frames if rejected else ''}".strip()),
-        ("bus load", f"{res.bus_load * 100:.1f} %" if res.bus_load is not None else "n/a"),
+        (
+            "bus load (worst case)",
+            f"{res.bus_load * 100:.1f} %" if res.bus_load is not None else "n/a",
+        ),
+        ("drive clamps / rejects", f"{res.drive_clamps or '-'} / {res.drive_rejects or '-'}"),
         ("wall time", f"{res.wall_s:.2f} s"),
         ("realtime factor", f"{res.realtime_factor:.1f}×"),
         ("jitter p50 / p99", f"{res.jitter_p50_s * 1e6:.0f} / {res.jitter_p99_s * 1e6:.0f} µs"),
@@ -101,7 +105,7 @@ def command(
     the session runs the paper's Example 3 (5 joints, FFDL-MFACC, 20 s) in lockstep,
     prints a summary and writes an MCAP log. Exit codes: 0 completed, 2 usage or
     config error, 4 drive fault, 5 drive timeout, 6 E2E error burst, 7 controller
-    fault, 8 drive settings refused, 130 interrupted.
+    fault, 8 drive settings refused, 3 schedule over the bus-load budget, 130 interrupted.
     """
     from exo_hil.runtime.runner import RunOptions, default_log_path, run_session
 

@@ -138,8 +138,19 @@ def run_session(
 ) -> SessionResult:
     """Run one session of ``cfg``; return its result (the exit code says why it ended)."""
     from exo_hil.can import open_bus
+    from exo_hil.can.busload import analyze_schedule
 
     codec = Codec.load(cfg.bus.dbc)
+    # a schedule that the bus cannot carry fails in ways no unit test shows: refuse it
+    load = analyze_schedule(
+        codec,
+        cfg.robot.node_ids,
+        1.0 / cfg.timing.period_s,
+        bitrate=cfg.bus.bitrate,
+        data_bitrate=cfg.bus.data_bitrate,
+        budget=cfg.bus.load_budget,
+    )
+    load.check()
     controller = build_controller(cfg)
     with contextlib.ExitStack() as stack:
         tmpdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="exo-hil-")))
@@ -191,6 +202,7 @@ def run_session(
         with _signals_to(session.interrupt):
             result = session.run()
         result.log_path = str(opts.log_path) if opts.log_path is not None else None
+        result.bus_load = load.total
         if isinstance(recorder, SessionRecorder):
             recorder.record(
                 "/events",

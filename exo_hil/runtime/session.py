@@ -148,6 +148,8 @@ class SessionResult:
     du_limit: list[float] = field(default_factory=list)
     limit_violations: int = 0
     clamps_observed: list[int] = field(default_factory=list)
+    drive_clamps: list[int] = field(default_factory=list)
+    drive_rejects: list[int] = field(default_factory=list)
     drive_settings: dict[int, dict[str, float]] = field(default_factory=dict)
     rejected_frames: dict[str, int] = field(default_factory=dict)
     frames_sent: int = 0
@@ -554,8 +556,42 @@ class Session:
             self._fail(err)
         finally:
             self.result.wall_s = time.perf_counter() - start
+        self._read_drive_counters()
         self._summarise()
         return self.result
+
+    def _read_drive_counters(self) -> None:
+        """Read back every drive's clamp and reject counters (when it still answers)."""
+        clamp_param: Param | None = getattr(Param, "CLAMP_COUNT", None)
+        reject_param: Param | None = getattr(Param, "REJECT_COUNT", None)
+        if clamp_param is None or reject_param is None or self.result.run_cycles == 0:
+            return
+        clamps: list[int] = []
+        rejects: list[int] = []
+        try:
+            for node in self.cfg.robot.node_ids:
+                clamps.append(int(self.master.read_param(node, clamp_param, timeout_s=0.3)))
+                rejects.append(int(self.master.read_param(node, reject_param, timeout_s=0.3)))
+        except ExoHilError as err:
+            self.event("warning", f"drive counters not read back: {err}")
+            return
+        self.result.drive_clamps = clamps
+        self.result.drive_rejects = rejects
+        self.recorder.record(
+            "/drives",
+            self.now_ns(),
+            {
+                "cycle": self.cycle,
+                "node": list(self.cfg.robot.node_ids),
+                "state": [s.name if s else "?" for s in self._states],
+                "faults": [int(f) for f in self._faults],
+                "command_counter": [],
+                "clamped": self.result.clamps_observed,
+                "rejected": self.master.counters.rejected_total,
+                "drive_clamps": clamps,
+                "drive_rejects": rejects,
+            },
+        )
 
     def _fail(self, err: ExoHilError) -> None:
         self.result.exit_code = err.exit_code if err.exit_code != 0 else 1
