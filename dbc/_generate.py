@@ -19,8 +19,10 @@ REASON_VAL = '0 "OPERATOR" 1 "CONTROLLER_FAULT" 2 "DRIVE_FAULT" 3 "TIMEOUT" 4 "T
 PARAM_VAL = (
     '1 "TORQUE_LIMIT_NM" 2 "RATE_LIMIT_NM_S" 3 "WATCHDOG_TIMEOUT_S" '
     '4 "ENCODER_CPR" 5 "POSITION_MIN_RAD" 6 "POSITION_MAX_RAD" '
-    '7 "VELOCITY_LIMIT_RAD_S" 8 "STOP_MODE" 9 "HEARTBEAT_PERIOD_S" 10 "DEFECTS"'
+    '7 "VELOCITY_LIMIT_RAD_S" 8 "STOP_MODE" 9 "HEARTBEAT_PERIOD_S" 10 "DEFECTS" '
+    '11 "CLAMP_COUNT" 12 "REJECT_COUNT"'
 )
+PARAM_MAX = 12  # highest Param index (messages.Param)
 STATUS_VAL = '0 "OK" 1 "UNKNOWN_PARAM" 2 "READ_ONLY" 3 "OUT_OF_RANGE"'
 WRITE_VAL = '0 "READ" 1 "WRITE"'
 FAULT_PRESENT_VAL = '0 "NO_FAULT" 1 "FAULT_PRESENT"'
@@ -188,9 +190,11 @@ def fd_messages() -> list[Msg]:
                         32,
                         signed=True,
                         scale=1e-06,
-                        minimum=-12.5,
-                        maximum=12.5,
+                        minimum=-2000,
+                        maximum=2000,
                         unit="rad",
+                        comment="Joint position, unbounded (multi-turn) joints included: "
+                        "+-2000 rad (int32 at 1 urad reaches +-2147).",
                     ),
                     Sig(
                         "Velocity",
@@ -227,7 +231,7 @@ def fd_messages() -> list[Msg]:
                 (
                     crc,
                     ctr,
-                    Sig("Param", 24, 8, minimum=1, maximum=10, values=PARAM_VAL),
+                    Sig("Param", 24, 8, minimum=1, maximum=PARAM_MAX, values=PARAM_VAL),
                     Sig("Status", 32, 8, maximum=3, values=STATUS_VAL),
                     Sig(
                         "Value",
@@ -250,7 +254,7 @@ def fd_messages() -> list[Msg]:
                 (
                     crc,
                     ctr,
-                    Sig("Param", 24, 8, minimum=1, maximum=10, values=PARAM_VAL),
+                    Sig("Param", 24, 8, minimum=1, maximum=PARAM_MAX, values=PARAM_VAL),
                     Sig("Write", 32, 1, maximum=1, values=WRITE_VAL),
                     Sig(
                         "Value",
@@ -371,7 +375,8 @@ def classic_messages() -> list[Msg]:
                         minimum=-12.5,
                         maximum=12.5,
                         unit="rad",
-                        comment="Reduced precision: LSB 0.5 mrad.",
+                        comment="Reduced precision: LSB 0.5 mrad; int16 cannot represent "
+                        "positions beyond +-16.38 rad (multi-turn joints need CAN FD).",
                     ),
                     Sig(
                         "Velocity",
@@ -418,7 +423,7 @@ def classic_messages() -> list[Msg]:
                     crc,
                     ctr,
                     Sig("Status", 12, 4, maximum=3, values=STATUS_VAL),
-                    Sig("Param", 16, 8, minimum=1, maximum=10, values=PARAM_VAL),
+                    Sig("Param", 16, 8, minimum=1, maximum=PARAM_MAX, values=PARAM_VAL),
                     Sig(
                         "Value",
                         24,
@@ -441,7 +446,7 @@ def classic_messages() -> list[Msg]:
                     crc,
                     ctr,
                     Sig("Write", 12, 1, maximum=1, values=WRITE_VAL),
-                    Sig("Param", 16, 8, minimum=1, maximum=10, values=PARAM_VAL),
+                    Sig("Param", 16, 8, minimum=1, maximum=PARAM_MAX, values=PARAM_VAL),
                     Sig(
                         "Value",
                         24,

@@ -106,6 +106,10 @@ class DriveSettings:
         )
 
 
+#: Read-only parameters: the defect mask and the clamp / reject counters.
+_COUNTER_MAX = 1_000_000_000
+_READ_ONLY = frozenset((Param.DEFECTS, Param.CLAMP_COUNT, Param.REJECT_COUNT))
+
 #: Param -> (settings field, lowest, highest, lowest exclusive, integer).
 _PARAMS: dict[Param, tuple[str, float, float, bool, bool]] = {
     Param.TORQUE_LIMIT_NM: ("torque_limit_nm", 0.0, 30.0, True, False),
@@ -574,6 +578,11 @@ class Drive:
         """Current value of ``param``."""
         if param == Param.DEFECTS:
             return float(self._defects)
+        # counters saturate at the DBC's value range (float32 on the wire)
+        if param == Param.CLAMP_COUNT:
+            return float(min(self.clamps_amplitude + self.clamps_rate, _COUNTER_MAX))
+        if param == Param.REJECT_COUNT:
+            return float(min(sum(self.rejects.values()), _COUNTER_MAX))
         spec = _PARAMS.get(param)
         if spec is None:
             raise KeyError(param)
@@ -591,7 +600,7 @@ class Drive:
             return ParamResponse(self.node, param, ParamStatus.UNKNOWN_PARAM, 0.0, ctr)
         if not req.write:
             return ParamResponse(self.node, param, ParamStatus.OK, value, ctr)
-        if param == Param.DEFECTS or self._state != _DISABLED or self._u or self._base:
+        if param in _READ_ONLY or self._state != _DISABLED or self._u or self._base:
             # Writes only once DISABLED and the torque is off (an SS1 ramp has ended).
             return ParamResponse(self.node, param, ParamStatus.READ_ONLY, value, ctr)
         name, lo, hi, lo_open, integer = _PARAMS[param]

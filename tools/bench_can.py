@@ -6,7 +6,8 @@ strict (same run, same messages); cross-process round trip (controller -> echo
 process -> controller) median and p99; sustained one-way throughput between two
 processes with a loss/order check. Uses a private EXOHIL_VBUS_DIR.
 
-    .venv/bin/python tools/bench_can.py [--frames 50000] [--round-trips 5000]
+    .venv/bin/python tools/bench_can.py [--frames 50000] [--round-trips 5000] [--codec-only]
+        [--cpu-time]
 """
 
 from __future__ import annotations
@@ -67,27 +68,41 @@ bus.shutdown()
 """
 
 
-def per_call_us(fn: Callable[[], object], seconds: float = 0.4) -> float:
+def per_call_us(
+    fn: Callable[[], object],
+    clock: Callable[[], float] = time.perf_counter,
+    seconds: float = 0.4,
+    repeats: int = 7,
+) -> float:
+    """Median over ``repeats`` timed loops of the µs per call (loops of ~seconds/4).
+
+    ``clock``: wall time, or ``time.process_time`` (``--cpu-time``), which the other
+    load of a shared machine disturbs less.
+    """
     n = 64
     while True:
-        t = time.perf_counter()
+        t = clock()
         for _ in range(n):
             fn()
-        dt = time.perf_counter() - t
+        dt = clock() - t
         if dt > seconds / 4:
             break
         n *= 2
-    best = dt / n
-    for _ in range(2):
-        t = time.perf_counter()
+    runs = []
+    for _ in range(repeats):
+        t = clock()
         for _ in range(n):
             fn()
-        best = min(best, (time.perf_counter() - t) / n)
-    return best * 1e6
+        runs.append((clock() - t) / n)
+    return statistics.median(runs) * 1e6
 
 
-def codec_rows() -> list[tuple[str, ...]]:
-    rows = []
+#: Targets of the precompiled path, µs per frame (encode, decode), FD profile.
+TARGETS_US = {"Sync": 3.0, "TorqueCommand (5 joints)": 8.0, "DriveStatus": 4.0}
+
+
+def codec_rows(clock: Callable[[], float] = time.perf_counter) -> list[tuple[str, ...]]:
+    rows: list[tuple[str, ...]] = []
     cases: list[tuple[str, str, Message]] = []
     setpoints = tuple(TorqueSetpoint(n, 0.02 * n, ControlWord.ENABLE) for n in range(1, 6))
     status = DriveStatus(3, 0.5, -1.25, 2.5, DriveState.ENABLED, FaultBits.NONE, 7, 8)
@@ -102,15 +117,20 @@ def codec_rows() -> list[tuple[str, ...]]:
         c = codecs[dbc]
         frames = c.encode(msg)
         nf = len(frames)
-        enc = per_call_us(lambda c=c, msg=msg: c.encode(msg)) / nf
-        enc_ref = per_call_us(lambda c=c, msg=msg: c.encode_reference(msg)) / nf
+        enc = per_call_us(lambda c=c, msg=msg: c.encode(msg), clock) / nf
+        enc_ref = per_call_us(lambda c=c, msg=msg: c.encode_reference(msg), clock) / nf
         f0 = frames[0]
-        dec = per_call_us(lambda c=c, f0=f0: c.decode(f0))
-        dec_ref = per_call_us(lambda c=c, f0=f0: c.decode_reference(f0))
+        dec = per_call_us(lambda c=c, f0=f0: c.decode(f0), clock)
+        dec_ref = per_call_us(lambda c=c, f0=f0: c.decode_reference(f0), clock)
         dbm = c.database.get_message_by_frame_id(f0.arbitration_id)
         sig = dbm.decode(bytes(f0.data), decode_choices=False)
-        raw_enc = per_call_us(lambda dbm=dbm, sig=sig: dbm.encode(sig, strict=True))
-        raw_dec = per_call_us(lambda dbm=dbm, d=bytes(f0.data): dbm.decode(d))
+        raw_enc = per_call_us(lambda dbm=dbm, sig=sig: dbm.encode(sig, strict=True), clock)
+        raw_dec = per_call_us(lambda dbm=dbm, d=bytes(f0.data): dbm.decode(d), clock)
+        target = TARGETS_US.get(name) if dbc == "exo.dbc" else None
+        verdict = "-"
+        if target is not None:
+            ok = enc <= target and dec <= target
+            verdict = f"<= {target:g} {'OK' if ok else 'MISSED'}"
         rows.append(
             (
                 f"{dbc}: {name}",
@@ -121,6 +141,8 @@ def codec_rows() -> list[tuple[str, ...]]:
                 f"{dec_ref:.1f}",
                 f"{raw_enc:.1f}",
                 f"{raw_dec:.1f}",
+                f"{enc_ref / enc:.1f}x / {dec_ref / dec:.1f}x",
+                verdict,
             )
         )
     # one FD control cycle as the runtime does it: encode SYNC + command, decode 5 statuses
@@ -137,8 +159,8 @@ def codec_rows() -> list[tuple[str, ...]]:
         for f in stats:
             decode(f)
 
-    ours = per_call_us(lambda: cycle(c.encode, c.decode))
-    ref = per_call_us(lambda: cycle(c.encode_reference, c.decode_reference))
+    ours = per_call_us(lambda: cycle(c.encode, c.decode), clock)
+    ref = per_call_us(lambda: cycle(c.encode_reference, c.decode_reference), clock)
     rows.append(
         (
             "exo.dbc: one cycle (2 enc + 5 dec)",
@@ -148,6 +170,8 @@ def codec_rows() -> list[tuple[str, ...]]:
             "-",
             "-",
             "-",
+            "-",
+            f"{ref / ours:.1f}x",
             "-",
         )
     )
@@ -231,6 +255,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=50_000, help="frames for the throughput run")
     p.add_argument("--round-trips", type=int, default=5_000)
+    p.add_argument("--codec-only", action="store_true", help="skip the virtual-bus part")
+    p.add_argument(
+        "--cpu-time", action="store_true", help="time the codec in process CPU time, not wall"
+    )
     args = p.parse_args()
     tmp = tempfile.mkdtemp(prefix="exobench-", dir="/tmp")
     os.environ["EXOHIL_VBUS_DIR"] = tmp
@@ -238,7 +266,8 @@ def main() -> None:
     try:
         print(
             f"python {sys.version.split()[0]}, python-can {can.__version__}, "
-            f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.2f}"
+            f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.2f}, codec timed in "
+            f"{'process CPU' if args.cpu_time else 'wall'} time"
         )
         print()
         head = (
@@ -250,8 +279,10 @@ def main() -> None:
             "ref dec",
             "bare cantools enc",
             "bare cantools dec",
+            "ref/ours enc / dec",
+            "target (ours enc & dec)",
         )
-        rows = codec_rows()
+        rows = codec_rows(time.process_time if args.cpu_time else time.perf_counter)
         widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
         for r in [head, *rows]:
             print(
@@ -261,8 +292,11 @@ def main() -> None:
             )
         print("ours = precompiled path; ref = the same codec through cantools (strict encode /")
         print("decode + the same CRC, range and enum checks); bare = cantools Message.encode(")
-        print("strict=True) / decode alone, without CRC, checks or typed messages.")
+        print("strict=True) / decode alone, without CRC, checks or typed messages. Medians of")
+        print("7 loops; on a loaded machine compare columns of one run, not runs.")
         print()
+        if args.codec_only:
+            return
         med, p99, lost = round_trip("bench-rt", args.round_trips)
         rate, got, missing, disorder = throughput("bench-tp", args.frames)
         print("virtual bus (exovcan, 2 processes)      value        target")

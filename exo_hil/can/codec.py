@@ -10,11 +10,17 @@ Two equivalent paths exist:
 - the *reference* path runs cantools (``Message.encode(strict=True)`` /
   ``Message.decode``);
 - the *fast* path (the default) is precompiled at load time from the same cantools
-  database (:mod:`exo_hil.can._fastpath`): one straight-line function per message
-  packs / unpacks a frame as one Python ``int`` with shifts, with the start bits,
-  masks, scales, offsets, ranges and enum sets of the cantools signals as
-  constants. The property tests prove it bit-identical to cantools for every
-  message of both DBCs.
+  database (:mod:`exo_hil.can._fastpath`): per message one straight-line encoder
+  (typed fields in, finished ``can.Message`` with E2E CRC out) and one decoder
+  (payload in, DLC / CRC / range / enum checked typed message out), over a
+  ``struct.Struct`` layout of the byte-aligned signals with the narrow ones packed
+  by shifts, with the start bits, masks, scales, offsets, ranges and enum sets of
+  the cantools signals as constants. No dict of signal values is built on this
+  path. The property tests prove it bit-identical to cantools for every message of
+  both DBCs, at and beyond every range.
+
+The codec adds to cantools strict encoding one check: a NaN float signal is an
+``EncodeError`` on both paths (cantools lets NaN through; decoding rejects it).
 
 The codec accepts DBCs whose messages follow the exo-hil naming (``Sync``,
 ``DriveStatus_N3``, ``TorqueCommand_N1_N2`` ...), use 11-bit ids, little-endian
@@ -41,6 +47,7 @@ Mapping notes:
 
 from __future__ import annotations
 
+import enum
 import importlib.resources
 import logging
 import os
@@ -55,8 +62,18 @@ import can
 import cantools
 import cantools.database
 
-from exo_hil.can._fastpath import PackFn, UnpackFn, compile_pack, compile_unpack, raw_range
-from exo_hil.can.e2e import CounterMonitor, e2e_crc_function
+from exo_hil.can._fastpath import (
+    FrameDecoder,
+    FrameEncoder,
+    PackFn,
+    UnpackFn,
+    compile_decoder,
+    compile_encoder,
+    compile_pack,
+    compile_unpack,
+    raw_range,
+)
+from exo_hil.can.e2e import CounterMonitor, crc8_table, e2e_crc_function, e2e_crc_init
 from exo_hil.can.errors import (
     CrcError,
     DbcError,
@@ -111,6 +128,58 @@ _CONTROL = {int(c): c for c in ControlWord}
 _STATE = {int(c): c for c in DriveState}
 _FAULTS = {i: FaultBits(i) for i in range(256)}
 
+# -- the typed fast path: per message kind, the encoder's parameters (signal names in
+# the order the encode glue passes them), the decoder's result expression ({Name} is
+# the physical value of signal Name) and the enum of each enum signal it maps.
+_ENUMS: dict[str, type[enum.IntEnum]] = {
+    "Reason": StopReason,
+    "State": DriveState,
+    "Param": Param,
+    "Status": ParamStatus,
+}
+_PARAMS: dict[str, tuple[str, ...]] = {
+    "EStop": ("Counter", "Reason"),
+    "Sync": ("Counter",),
+    "DriveStatus": (
+        "Counter",
+        "CommandCounter",
+        "Position",
+        "Velocity",
+        "Torque",
+        "State",
+        "Faults",  # classic: FaultPresent
+    ),
+    "Heartbeat": ("Counter", "State", "Defects"),
+    "Emergency": ("Counter", "Faults", "State", "ErrorCode"),
+    "ParamRequest": ("Counter", "Param", "Write", "Value"),
+    "ParamResponse": ("Counter", "Param", "Status", "Value"),
+}
+_CONSTRUCT: dict[str, type] = {
+    f"_{cls.__name__}": cls
+    for cls in (
+        EStop,
+        Sync,
+        TorqueCommand,
+        TorqueSetpoint,
+        DriveStatus,
+        Heartbeat,
+        Emergency,
+        ParamRequest,
+        ParamResponse,
+    )
+}
+_RETURNS = {
+    "EStop": "_EStop(_E_Reason[{Reason}], {Counter})",
+    "Sync": "_Sync({Counter})",
+    "DriveStatus": "_DriveStatus({node}, {f_Position}, {f_Velocity}, {f_Torque}, "
+    "_E_State[{State}], {faults}, {CommandCounter}, {Counter})",
+    "Heartbeat": "_Heartbeat({node}, _E_State[{State}], {Defects}, {Counter})",
+    "Emergency": "_Emergency({node}, _faults({Faults}), _E_State[{State}], {ErrorCode}, {Counter})",
+    "ParamRequest": "_ParamRequest({node}, _E_Param[{Param}], {Write} != 0, {f_Value}, {Counter})",
+    "ParamResponse": "_ParamResponse({node}, _E_Param[{Param}], _E_Status[{Status}], "
+    "{f_Value}, {Counter})",
+}
+
 
 @dataclass(frozen=True, slots=True)
 class _Sig:
@@ -156,6 +225,8 @@ class _Spec:
     pack: PackFn
     unpack: UnpackFn
     slot_keys: tuple[tuple[int, str, str], ...]  # (node, torque key, control key)
+    encode_frame: FrameEncoder | None  # typed fast path (None: this message has none)
+    decode_frame: FrameDecoder | None
 
 
 def _compile_signal(sig: Any, msg_name: str) -> _Sig:
@@ -261,6 +332,7 @@ class Codec:
             ParamRequest: _v_preq,
             ParamResponse: _v_presp,
         }
+        self._encoders: dict[type, Callable[[Any], list[can.Message]]] = _fast_encoders(specs)
 
     # -- construction -------------------------------------------------------------
     @classmethod
@@ -318,6 +390,57 @@ class Codec:
             return _bad_choice(name, sigs[i], r)
 
         signals = list(m.signals)
+        crc16 = crc_sig.length == 16
+        length = m.length
+        k = crc_sig.length // 8
+
+        def bad_length(n: int) -> Exception:
+            return DlcError(
+                f"Payload length of message {name} (0x{m.frame_id:03X}): expected "
+                f"{length} bytes, got {n}."
+            )
+
+        def bad_crc(got: int, want: int) -> Exception:
+            return CrcError(
+                f"E2E CRC of message {name} (0x{m.frame_id:03X}, data id "
+                f"0x{data_id:04X}): expected 0x{want:0{2 * k}X}, got 0x{got:0{2 * k}X}."
+            )
+
+        params, returns, env = _fast_plan(kind, node, slots, sigs)
+        crc_init = e2e_crc_init(data_id, fd=crc16)
+        encode_frame: FrameEncoder | None = None
+        decode_frame: FrameDecoder | None = None
+        if params is not None:
+            try:
+                encode_frame = compile_encoder(
+                    signals,
+                    params,
+                    frame_id=m.frame_id,
+                    length=length,
+                    is_fd=bool(m.is_fd),
+                    brs=brs,
+                    crc_bytes=k,
+                    crc_init=crc_init,
+                    crc8_table=crc8_table(),
+                    fail=enc_fail,
+                )
+            except ValueError:  # a signal set the glue does not know: dict path
+                encode_frame = None
+        if returns is not None:
+            decode_frame = compile_decoder(
+                signals,
+                returns,
+                env,
+                length=length,
+                crc_bytes=k,
+                crc_init=crc_init,
+                crc8_table=crc8_table(),
+                bad_length=bad_length,
+                bad_crc=bad_crc,
+                bad_range=dec_range,
+                bad_choice=dec_choice,
+                construct=_CONSTRUCT,
+            )
         return _Spec(
             frame_id=m.frame_id,
             name=m.name,
@@ -335,6 +458,8 @@ class Codec:
             pack=compile_pack(signals, "CRC", enc_fail),
             unpack=compile_unpack(signals, dec_range, dec_choice),
             slot_keys=tuple((n, f"Node{n}_Torque", f"Node{n}_Control") for n in slots),
+            encode_frame=encode_frame,
+            decode_frame=decode_frame,
         )
 
     # -- queries ------------------------------------------------------------------
@@ -380,6 +505,14 @@ class Codec:
     # -- encoding -----------------------------------------------------------------
     def encode(self, msg: Message) -> list[can.Message]:
         """Encode a typed message into its frame(s); raises :class:`EncodeError`."""
+        enc = self._encoders.get(msg.__class__) if self.fast else None
+        if enc is not None:
+            try:
+                return enc(msg)
+            except EncodeError:
+                raise
+            except (OverflowError, ValueError, TypeError, struct.error) as err:
+                raise EncodeError(f"cannot encode {type(msg).__name__}: {err}") from err
         out = []
         for spec, values in self._frames_of(msg):
             data = self._pack_fast(spec, values) if self.fast else self._pack_ref(spec, values)
@@ -461,6 +594,10 @@ class Codec:
     def _pack_ref(self, spec: _Spec, values: Mapping[str, float | int]) -> bytes:
         data = dict(values)
         data["CRC"] = 0
+        for g in spec.sigs:  # cantools strict lets NaN through float signals; decode would not
+            v = data.get(g.name)
+            if g.is_float and isinstance(v, float) and v != v:
+                raise _encode_range(spec.name, g, v)
         try:
             raw = spec.db_message.encode(data, scaling=True, padding=False, strict=True)
         except KeyError as err:
@@ -472,6 +609,15 @@ class Codec:
     # -- decoding -----------------------------------------------------------------
     def decode(self, frame: can.Message) -> Message:
         """Decode and check one frame; raises a ``FrameError`` subclass on any failure."""
+        if frame.is_error_frame or frame.is_remote_frame or frame.is_extended_id:
+            raise _format_error(frame)
+        spec = self._by_id.get(frame.arbitration_id)
+        if spec is None:
+            spec = self._spec_for(frame.arbitration_id)
+        dec = spec.decode_frame
+        if dec is not None and self.fast and bool(frame.is_fd) == spec.is_fd:
+            msg: Message = dec(frame.data)
+            return msg
         spec = self._check_frame(frame)
         if self.fast:
             return self._to_message(spec, spec.unpack(frame.data))
@@ -489,16 +635,7 @@ class Codec:
 
     def _check_frame(self, frame: can.Message) -> _Spec:
         if frame.is_error_frame or frame.is_remote_frame or frame.is_extended_id:
-            what = (
-                "an error frame"
-                if frame.is_error_frame
-                else "a remote frame"
-                if frame.is_remote_frame
-                else "a 29-bit id"
-            )
-            raise FrameFormatError(
-                f"Frame 0x{frame.arbitration_id:X}: expected an 11-bit data frame, got {what}."
-            )
+            raise _format_error(frame)
         spec = self._spec_for(frame.arbitration_id)
         if bool(frame.is_fd) != spec.is_fd:
             want, got = ("CAN FD", "classic") if spec.is_fd else ("classic", "CAN FD")
@@ -623,6 +760,192 @@ class Codec:
             value=float(v["Value"]),
             counter=ctr,
         )
+
+
+def _format_error(frame: can.Message) -> FrameFormatError:
+    what = (
+        "an error frame"
+        if frame.is_error_frame
+        else "a remote frame"
+        if frame.is_remote_frame
+        else "a 29-bit id"
+    )
+    return FrameFormatError(
+        f"Frame 0x{frame.arbitration_id:X}: expected an 11-bit data frame, got {what}."
+    )
+
+
+def _no_node(kind: str, node: object) -> EncodeError:
+    return EncodeError(f"cannot encode {kind} for node {node}: expected a node in 1..{MAX_NODES}")
+
+
+def _fast_encoders(specs: list[_Spec]) -> dict[type, Callable[[Any], list[can.Message]]]:
+    """Per message type: typed message -> frames through the precompiled encoders.
+
+    The argument order of each call is the kind's parameter list (``_PARAMS``, or
+    counter, torques, controls in slot order for ``TorqueCommand``). A type whose
+    messages lack a precompiled encoder (foreign DBC) is left to the dict path.
+    """
+    tables: dict[str, dict[int, FrameEncoder]] = {}
+    for kind in {s.kind for s in specs} - {"TorqueCommand"}:
+        table = {s.node: s.encode_frame for s in specs if s.kind == kind}
+        if all(e is not None for e in table.values()):
+            tables[kind] = {n: e for n, e in table.items() if e is not None}
+    out: dict[type, Callable[[Any], list[can.Message]]] = {}
+    cmd = sorted((s for s in specs if s.kind == "TorqueCommand"), key=lambda s: s.frame_id)
+    if cmd and all(s.encode_frame is not None for s in cmd):
+        out[TorqueCommand] = _command_encoder(cmd)
+    status = tables.get("DriveStatus")
+    if status:
+        with_faults = all(
+            any(g.name == "Faults" for g in s.sigs) for s in specs if s.kind == "DriveStatus"
+        )
+
+        def enc_status(m: DriveStatus) -> list[can.Message]:
+            e = status.get(m.node)
+            if e is None:
+                raise _no_node("DriveStatus", m.node)
+            faults: object = m.faults if with_faults else (1 if m.faults else 0)
+            return [
+                e(
+                    m.counter,
+                    m.command_counter,
+                    m.position_rad,
+                    m.velocity_rad_s,
+                    m.torque_nm,
+                    m.state,
+                    faults,
+                )
+            ]
+
+        out[DriveStatus] = enc_status
+    sync = tables.get("Sync", {}).get(0)
+    if sync is not None:
+        out[Sync] = lambda m: [sync(m.counter)]
+    estop = tables.get("EStop", {}).get(0)
+    if estop is not None:
+        out[EStop] = lambda m: [estop(m.counter, m.reason)]
+    getters: tuple[tuple[type, Callable[[Any], tuple[Any, ...]]], ...] = (
+        (Heartbeat, lambda m: (m.counter, m.state, m.defects)),
+        (Emergency, lambda m: (m.counter, m.faults, m.state, m.error_code)),
+        (ParamRequest, lambda m: (m.counter, m.param, m.write, m.value)),
+        (ParamResponse, lambda m: (m.counter, m.param, m.status, m.value)),
+    )
+    for cls, getter in getters:
+        node_table = tables.get(cls.__name__)
+        if node_table:
+            out[cls] = _node_encoder(cls.__name__, node_table, getter)
+    return out
+
+
+def _node_encoder(
+    kind: str, table: dict[int, FrameEncoder], getter: Callable[[Any], tuple[Any, ...]]
+) -> Callable[[Any], list[can.Message]]:
+    def encode(m: Any) -> list[can.Message]:
+        e = table.get(m.node)
+        if e is None:
+            raise _no_node(kind, m.node)
+        return [e(*getter(m))]
+
+    return encode
+
+
+def _command_encoder(cmd: list[_Spec]) -> Callable[[Any], list[can.Message]]:
+    """TorqueCommand -> the frames holding its setpoints (other slots 0 N·m / DISABLE)."""
+    slot_of: dict[int, tuple[int, int, int]] = {}  # node -> (slot, slot bit, frame bit)
+    frames: list[tuple[FrameEncoder, int, int]] = []
+    for f, spec in enumerate(cmd):
+        lo = len(slot_of)
+        for n in spec.slots:
+            slot_of[n] = (len(slot_of), 1 << len(slot_of), 1 << f)
+        assert spec.encode_frame is not None
+        frames.append((spec.encode_frame, lo, len(slot_of)))
+    zeros: list[object] = [0.0] * len(slot_of)
+    disabled: list[object] = [0] * len(slot_of)  # ControlWord.DISABLE
+    single = frames[0][0] if len(frames) == 1 else None
+
+    def encode(m: TorqueCommand) -> list[can.Message]:
+        tq = zeros.copy()
+        cw = disabled.copy()
+        seen = used = 0
+        for sp in m.setpoints:
+            loc = slot_of.get(sp.node)
+            if loc is None:
+                raise EncodeError(
+                    f"TorqueCommand setpoint for node {sp.node}: expected a node in 1..{MAX_NODES}"
+                )
+            g, gbit, fbit = loc
+            if seen & gbit:
+                raise EncodeError(f"TorqueCommand has two setpoints for node {sp.node}")
+            seen |= gbit
+            used |= fbit
+            tq[g] = sp.torque_nm
+            cw[g] = sp.control
+        if not used:
+            raise EncodeError("TorqueCommand has no setpoints")
+        if single is not None:
+            return [single(m.counter, *tq, *cw)]
+        return [
+            e(m.counter, *tq[lo:hi], *cw[lo:hi])
+            for k, (e, lo, hi) in enumerate(frames)
+            if used >> k & 1
+        ]
+
+    return encode
+
+
+def _fast_plan(
+    kind: str, node: int, slots: tuple[int, ...], sigs: tuple[_Sig, ...]
+) -> tuple[tuple[str, ...] | None, str | None, dict[str, Any]]:
+    """Encoder parameters, decoder result expression and its names for one message.
+
+    ``None`` where the message's signals are not the ones the typed glue expects (a
+    foreign but loadable DBC): that direction then takes the dict path.
+    """
+    by_name = {s.name: s for s in sigs}
+    if kind == "TorqueCommand":
+        torques = tuple(f"Node{n}_Torque" for n in slots)
+        controls = tuple(f"Node{n}_Control" for n in slots)
+        params: tuple[str, ...] = ("Counter", *torques, *controls)
+    else:
+        params = _PARAMS[kind]
+        if kind == "DriveStatus" and "Faults" not in by_name:
+            params = (*params[:-1], "FaultPresent")
+    if not set(params) <= set(by_name):
+        return None, None, {}
+    env: dict[str, Any] = {"_faults": _faults, "_CW": _CONTROL}
+    for n in set(params) & set(_ENUMS):
+        members = {int(e): e for e in _ENUMS[n]}
+        if not (by_name[n].choices or set()) <= set(members):
+            return tuple(params), None, {}
+        env[f"_E_{n}"] = members
+    if any(
+        not (by_name[c].choices or set()) <= set(_CONTROL) for c in params if c.endswith("_Control")
+    ):
+        return tuple(params), None, {}
+
+    def real(name: str) -> str:  # typed messages carry floats; ints of int signals
+        return f"float({{{name}}})" if by_name[name].integer else f"{{{name}}}"
+
+    if kind == "TorqueCommand":
+        items = ", ".join(
+            f"_TorqueSetpoint({n}, {real(f'Node{n}_Torque')}, _CW[{{Node{n}_Control}}])"
+            for n in slots
+        )
+        return tuple(params), f"_TorqueCommand({{Counter}}, ({items},))", env
+    fields = {name: f"{{{name}}}" for name in by_name}
+    fields.update({f"f_{name}": real(name) for name in by_name})
+    fields["node"] = str(node)
+    if kind == "DriveStatus":
+        if "Faults" not in by_name:
+            fields["faults"] = "(_FB_I if {FaultPresent} else _FB_0)"
+            env["_FB_I"], env["_FB_0"] = FaultBits.INTERNAL, FaultBits.NONE
+        elif by_name["Faults"].bits_lo == 0 and by_name["Faults"].bits_hi < len(_FAULTS):
+            fields["faults"] = "_FT[{Faults}]"
+            env["_FT"] = _FAULTS
+        else:
+            fields["faults"] = "_faults({Faults})"
+    return tuple(params), _RETURNS[kind].format_map(fields), env
 
 
 def _faults(raw: int) -> FaultBits:

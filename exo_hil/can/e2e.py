@@ -76,6 +76,22 @@ def e2e_crc(data_id: int, payload: bytes | bytearray | memoryview, *, fd: bool) 
     return crc8_sae_j1850(payload, crc8_sae_j1850(head) ^ 0xFF)
 
 
+def e2e_crc_init(data_id: int, *, fd: bool) -> int:
+    """The CRC register after the data id: the start value for the payload bytes.
+
+    FD: the CRC-16 register (continue with ``binascii.crc_hqx(payload, init)``);
+    classic: the *un-inverted* CRC-8 register (continue with the table of
+    :func:`crc8_table`, then xor 0xFF).
+    """
+    head = bytes(((data_id >> 8) & 0xFF, data_id & 0xFF))
+    return binascii.crc_hqx(head, 0xFFFF) if fd else crc8_sae_j1850(head) ^ 0xFF
+
+
+def crc8_table() -> tuple[int, ...]:
+    """The 256-entry table of CRC-8 SAE J1850 (poly 0x1D): ``crc = table[crc ^ byte]``."""
+    return _table8(0x1D)
+
+
 def e2e_crc_function(data_id: int, *, fd: bool) -> Callable[[bytes | bytearray], int]:
     """``payload -> e2e_crc(data_id, payload, fd=fd)`` with the data id folded in once."""
     head = bytes(((data_id >> 8) & 0xFF, data_id & 0xFF))

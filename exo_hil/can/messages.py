@@ -90,6 +90,8 @@ class Param(enum.IntEnum):
     STOP_MODE = 8  #: 0 = STO (torque off at once), 1 = SS1 (ramp at the rate limit)
     HEARTBEAT_PERIOD_S = 9  #: heartbeat period
     DEFECTS = 10  #: defect-injection bit mask (0 on any healthy drive); read only
+    CLAMP_COUNT = 11  #: torque clamps (amplitude or slew) since boot; read only
+    REJECT_COUNT = 12  #: frames rejected by the drive's checks since boot; read only
 
 
 class ParamStatus(enum.IntEnum):

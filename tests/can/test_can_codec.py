@@ -138,7 +138,7 @@ def _f(lo: float, hi: float) -> st.SearchStrategy[float]:
     return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
 
 
-def messages(modulus: int) -> st.SearchStrategy[Message]:
+def messages(modulus: int, position_rad: float) -> st.SearchStrategy[Message]:
     ctr = st.integers(0, modulus - 1)
     node = st.integers(1, 8)
     state = st.sampled_from(DriveState)
@@ -156,7 +156,7 @@ def messages(modulus: int) -> st.SearchStrategy[Message]:
         st.builds(
             DriveStatus,
             node,
-            _f(-12.5, 12.5),
+            _f(-position_rad, position_rad),
             _f(-20, 20),
             _f(-30, 30),
             state,
@@ -239,13 +239,13 @@ def _check_round_trip(codec: Codec, msg: Message) -> None:
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(messages(256))
+@given(messages(256, 2000.0))
 def test_property_fd_round_trip_and_fast_equals_cantools(msg: Message) -> None:
     _check_round_trip(FD, msg)
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(messages(16))
+@given(messages(16, 12.5))
 def test_property_classic_round_trip_and_fast_equals_cantools(msg: Message) -> None:
     _check_round_trip(CL, msg)
 
@@ -284,13 +284,16 @@ def test_property_fast_unpack_equals_cantools_on_any_bytes(
             assert fast[name] == value and type(fast[name]) is type(value), name
     scaled = m.decode(bytes(frame.data), decode_choices=False, scaling=True)
     try:
-        ours = codec.decode_signals(frame)
-    except E.RangeError:
+        ref_msg = codec.decode_reference(frame)
+    except E.RangeError as err:
+        with pytest.raises(E.RangeError) as info:
+            codec.decode(frame)  # the typed fast path fails the same check
+        assert str(info.value) == str(err)
         with pytest.raises(E.RangeError):
-            codec.decode_reference(frame)
+            codec.decode_signals(frame)
         return
-    assert ours == scaled
-    assert codec.decode(frame) == codec.decode_reference(frame)
+    assert codec.decode_signals(frame) == scaled
+    assert codec.decode(frame) == ref_msg
 
 
 # -- rejection --------------------------------------------------------------------
@@ -399,7 +402,7 @@ def test_out_of_range_and_bad_enum_rejected(fd_codec: Codec, classic_codec: Code
         Sync(256),
         Sync(-1),
         DriveStatus(9, 0, 0, 0, DriveState.ENABLED, FaultBits.NONE, 0, 0),
-        DriveStatus(1, 13.0, 0, 0, DriveState.ENABLED, FaultBits.NONE, 0, 0),
+        DriveStatus(1, 2000.01, 0, 0, DriveState.ENABLED, FaultBits.NONE, 0, 0),
         ParamRequest(1, Param.TORQUE_LIMIT_NM, True, math.inf, 0),
     ],
 )
@@ -495,3 +498,205 @@ def test_property_every_message_fast_encode_is_cantools_bit_for_bit(
         arbitration_id=m.frame_id, is_extended_id=False, data=ref, is_fd=codec.is_fd
     )
     assert codec.decode_signals(frame) == m.decode(ref, decode_choices=False)
+
+
+def _beyond(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """Values in and a little beyond ``[lo, hi]``, the bounds and their neighbours."""
+    span = hi - lo
+    return st.one_of(
+        st.floats(lo - 0.01 * span, hi + 0.01 * span),
+        st.sampled_from([lo, hi, math.nextafter(lo, -math.inf), math.nextafter(hi, math.inf)]),
+        st.sampled_from([lo - 1e-7, hi + 1e-7, lo - 1e-5, hi + 1e-5, math.nan, math.inf]),
+    )
+
+
+def typed_edges(modulus: int, position_rad: float) -> st.SearchStrategy[Message]:
+    """Typed messages with values at and beyond the DBC ranges (counters too)."""
+    ctr = st.integers(-1, modulus)
+    node = st.integers(0, 9)
+    state = st.sampled_from(DriveState)
+    setpoints = st.lists(
+        st.builds(SP, st.integers(1, 8), _beyond(-30, 30), st.sampled_from(ControlWord)),
+        min_size=0,
+        max_size=9,
+    ).map(tuple)
+    return st.one_of(
+        st.builds(Sync, ctr),
+        st.builds(TorqueCommand, ctr, setpoints),
+        st.builds(
+            DriveStatus,
+            node,
+            _beyond(-position_rad, position_rad),
+            _beyond(-20, 20),
+            _beyond(-30, 30),
+            state,
+            st.integers(0, 255).map(FaultBits),
+            ctr,
+            ctr,
+        ),
+        st.builds(Heartbeat, node, state, st.integers(-1, 0x10000), ctr),
+        st.builds(
+            ParamResponse,
+            node,
+            st.sampled_from(Param),
+            st.sampled_from(ParamStatus),
+            _beyond(-1e9, 1e9),
+            ctr,
+        ),
+    )
+
+
+def _same_outcome(codec: Codec, msg: Message) -> None:
+    try:
+        ref = codec.encode_reference(msg)
+    except E.EncodeError:
+        with pytest.raises(E.EncodeError):
+            codec.encode(msg)
+        return
+    ours = codec.encode(msg)
+    assert [(f.arbitration_id, f.data) for f in ours] == [(f.arbitration_id, f.data) for f in ref]
+    for a, b in zip(ours, ref, strict=True):  # the fast frame equals a constructed one
+        assert all(getattr(a, k) == getattr(b, k) for k in FRAME_SLOTS), msg
+        assert type(a.data) is bytearray and type(a) is can.Message
+
+
+FRAME_SLOTS = [k for k in can.Message.__slots__ if k != "__weakref__"]
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(typed_edges(256, 2000.0))
+def test_property_fd_typed_encode_edges_equal_cantools(msg: Message) -> None:
+    """At and beyond every range, the typed fast encode accepts exactly what cantools
+    strict accepts, with the same bytes."""
+    _same_outcome(FD, msg)
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(typed_edges(16, 12.5))
+def test_property_classic_typed_encode_edges_equal_cantools(msg: Message) -> None:
+    _same_outcome(CL, msg)
+
+
+def test_fd_position_range_and_classic_limit(fd_codec: Codec, classic_codec: Codec) -> None:
+    """FD carries +-2000 rad (multi-turn joints); classic stays at +-12.5 rad (int16)."""
+    for q in (15.7, -7.9, 2000.0, -2000.0, 1999.999999):
+        msg = DriveStatus(5, q, 0.0, 0.0, DriveState.ENABLED, FaultBits.NONE, 0, 0)
+        (frame,) = fd_codec.encode(msg)
+        d = fd_codec.decode(frame)
+        assert isinstance(d, DriveStatus) and abs(d.position_rad - q) <= 5e-7
+    with pytest.raises(E.EncodeError, match="Position"):
+        classic_codec.encode(DriveStatus(5, 15.7, 0, 0, DriveState.ENABLED, FaultBits.NONE, 0, 0))
+    # a raw FD position of 2000.000001 rad on the bus is a range error
+    (frame,) = fd_codec.encode(SAMPLES[3])
+    body = bytearray(frame.data[2:])
+    body[2:6] = (2_000_000_001).to_bytes(4, "little", signed=True)
+    with pytest.raises(E.RangeError, match="Position of message DriveStatus_N2"):
+        fd_codec.decode(_seal(fd_codec, 0x182, bytes(body)))
+
+
+def test_counter_params_on_the_bus(codec: Codec) -> None:
+    for p in (Param.CLAMP_COUNT, Param.REJECT_COUNT):
+        for msg in (
+            ParamRequest(3, p, False, 0.0, 1),
+            ParamResponse(3, p, ParamStatus.OK, 12345.0, 2),
+            ParamResponse(3, p, ParamStatus.READ_ONLY, 7.0, 3),
+        ):
+            (frame,) = codec.encode(msg)
+            assert frame.data == codec.encode_reference(msg)[0].data
+            assert codec.decode(frame) == msg == codec.decode_reference(frame)
+
+
+def test_slow_and_fast_paths_agree_on_samples() -> None:
+    for name in ("exo.dbc", "exo_classic.dbc"):
+        fast, slow = Codec.load(name), Codec.load(name, fast=False)
+        for msg in SAMPLES:
+            frames = fast.encode(msg)
+            assert [f.data for f in frames] == [f.data for f in slow.encode(msg)]
+            assert [fast.decode(f) for f in frames] == [slow.decode(f) for f in frames]
+
+
+ODD_DBC = """VERSION ""
+
+BU_: Master Drive1
+
+BO_ 1793 Heartbeat_N1: 7 Drive1
+ SG_ CRC : 0|8@1+ (1,0) [0|255] "" Master
+ SG_ Counter : 8|4@1+ (1,0) [0|15] "" Master
+ SG_ State : 12|4@1+ (1,0) [0|4] "" Master
+ SG_ Defects : 28|20@1+ (1,0) [0|1048575] "" Master
+
+BO_ 1409 ParamResponse_N1: 8 Drive1
+ SG_ CRC : 0|8@1+ (1,0) [0|255] "" Master
+ SG_ Counter : 8|4@1+ (1,0) [0|15] "" Master
+ SG_ Status : 12|4@1+ (1,0) [0|3] "" Master
+ SG_ Param : 16|8@1+ (1,0) [1|12] "" Master
+ SG_ Value : 28|32@1- (1,0) [-1000000000|1000000000] "" Master
+
+VAL_ 1793 State 0 "DISABLED" 1 "READY" 2 "ENABLED" 3 "QUICK_STOP" 4 "FAULT" ;
+VAL_ 1409 Status 0 "OK" 1 "UNKNOWN_PARAM" 2 "READ_ONLY" 3 "OUT_OF_RANGE" ;
+VAL_ 1409 Param {PARAM_VAL} ;
+SIG_VALTYPE_ 1409 Value : 1;
+""".replace("{PARAM_VAL}", " ".join(f'{p.value} "{p.name}"' for p in Param))
+
+
+@pytest.fixture(scope="module")
+def odd_codec(tmp_path_factory: pytest.TempPathFactory) -> Codec:
+    """Layouts the shipped DBCs do not have: a 3-byte group widened into a free byte
+    (Heartbeat) and a float across 5 bytes, which takes the whole-body int path."""
+    path = tmp_path_factory.mktemp("dbc") / "odd.dbc"
+    path.write_text(ODD_DBC)
+    return Codec.load(path)
+
+
+def test_layouts_of_odd_messages(odd_codec: Codec) -> None:
+    from exo_hil.can._fastpath import layout
+
+    hb = odd_codec.database.get_message_by_name("Heartbeat_N1")
+    fmt, _ = layout(hb.signals, 1, hb.length)
+    assert fmt == "<BxI"  # Counter|State, pad, Defects (bytes 3..5) widened to 3..6
+    pr = odd_codec.database.get_message_by_name("ParamResponse_N1")
+    fmt, fields = layout(pr.signals, 1, pr.length)
+    assert fmt == "" and len(fields) == 1 and fields[0].width == 7
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(
+    msg=st.one_of(
+        st.builds(
+            Heartbeat,
+            st.just(1),
+            st.sampled_from(DriveState),
+            st.integers(-1, 1 << 20),
+            st.integers(0, 15),
+        ),
+        st.builds(
+            ParamResponse,
+            st.just(1),
+            st.sampled_from(Param),
+            st.sampled_from(ParamStatus),
+            _beyond(-1e9, 1e9).filter(lambda v: v != v or abs(v) < 3e38),
+            st.integers(0, 15),
+        ),
+    ),
+    body=st.binary(min_size=7, max_size=7),
+)
+def test_property_odd_layouts_equal_cantools(odd_codec: Codec, msg: Message, body: bytes) -> None:
+    _same_outcome(odd_codec, msg)
+    for frame in codec_frames(odd_codec, msg):
+        assert odd_codec.decode(frame) == odd_codec.decode_reference(frame)
+    for fid, n in ((0x701, 6), (0x581, 7)):  # arbitrary payloads: same verdict and value
+        frame = _seal(odd_codec, fid, body[:n])
+        try:
+            ref = odd_codec.decode_reference(frame)
+        except E.RangeError:
+            with pytest.raises(E.RangeError):
+                odd_codec.decode(frame)
+            continue
+        assert odd_codec.decode(frame) == ref
+
+
+def codec_frames(codec: Codec, msg: Message) -> list[can.Message]:
+    try:
+        return codec.encode(msg)
+    except E.EncodeError:
+        return []

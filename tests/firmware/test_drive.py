@@ -385,6 +385,36 @@ def test_param_defects_read_only() -> None:
     assert r.status is ParamStatus.READ_ONLY
 
 
+def test_param_clamp_and_reject_counts() -> None:
+    """CLAMP_COUNT = amplitude + slew clamps, REJECT_COUNT = every rejected frame."""
+    b = bench()
+    assert b.drive.on_param(req(Param.CLAMP_COUNT)).value == 0.0
+    assert b.drive.on_param(req(Param.REJECT_COUNT)).value == 0.0
+    b.enable(50.0)  # slew-limited ramp, then clamped at the 10 N.m amplitude limit
+    for _ in range(600):
+        b.sync()
+    c = b.drive.counters()
+    assert c.clamps_amplitude > 0 and c.clamps_rate > 0
+    r = b.drive.on_param(req(Param.CLAMP_COUNT))
+    assert r.status is ParamStatus.OK and type(r.value) is float
+    assert r.value == float(c.clamps_amplitude + c.clamps_rate)
+    for reason in ("crc", "crc", "counter_stale", "dlc"):
+        b.drive.on_reject(reason, b.now)
+    r = b.drive.on_param(req(Param.REJECT_COUNT))
+    assert r.status is ParamStatus.OK and r.value == 4.0
+    assert r.value == float(sum(b.drive.counters().rejects.values()))
+
+
+@pytest.mark.parametrize("param", [Param.CLAMP_COUNT, Param.REJECT_COUNT])
+def test_param_counters_read_only(param: Param) -> None:
+    b = bench()  # DISABLED: where every writable parameter could be written
+    b.drive.on_reject("crc", b.now)
+    before = b.drive.read_param(param)
+    r = b.drive.on_param(req(param, True, 0.0))
+    assert r.status is ParamStatus.READ_ONLY and r.value == before
+    assert b.drive.read_param(param) == before
+
+
 def test_param_write_encoder_cpr() -> None:
     b = bench()
     assert b.drive.on_param(req(Param.ENCODER_CPR, True, 4096)).status is ParamStatus.OK
