@@ -1,14 +1,23 @@
 """Benchmark of the control library: per-step time and Hildreth's accuracy.
 
-Prints a table (not a test; nothing here asserts a time). For n = 3 and n = 5 and
+Prints tables (not a test; nothing here asserts a time). For n = 3 and n = 5 and
 each backend (clip/auto, hildreth, piqp), with and without the patient-safety
 envelope, the FFDL-MFACC step runs in closed loop on a simple torque-driven inertia
-plant tracking the paper's velocity references; the median and p99 of the step's
-wall time are reported with the ratio to a naive reference implementation of
-eqs. (23)-(25) (np.linalg calls, per-step allocations, pure-Python Hildreth)
-measured in the same run. Then Hildreth (paper settings) shadows PIQP on the
-coupled (envelope) problem: both get identical inputs, and the table gives
-Hildreth's error against PIQP and its worst constraint violation before projection.
+plant tracking the paper's velocity references; the median, p95 and p99 of the
+step's wall time are reported with the speed-up over a naive reference
+implementation of eqs. (23)-(25) (np.linalg calls, per-step allocations,
+pure-Python Hildreth) measured in the same run ("x naive" = naive median / row
+median). The envelope rows come in two settings: the default envelope (reference
+governor + rows with a tolerance band: the rows rarely act, the QP is skipped when
+the clip satisfies them) and "rows only" (no governor, no band: the coupled QP is
+solved on most steps), for which the backend's own solve time is also given and the
+share of steps that needed it. The load average is printed: on a loaded machine the
+p99 is set by preemptions (steps of several ms), not by the controller.
+
+Then Hildreth (paper settings) shadows PIQP on the coupled problem ("rows only", so
+that the rows are active): both get identical inputs, and the table gives Hildreth's
+error against PIQP and its worst constraint violation before projection; and the
+plant's excursions beyond the limits under both envelope settings.
 
 Usage: ``python tools/bench_control.py [--steps N]``
 """
@@ -17,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import time
 from collections.abc import Callable
 
@@ -41,11 +51,22 @@ def reference(n: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return yd, qd
 
 
-def envelope(n: int, steps: int, with_position: bool = True) -> Envelope:
+def envelope(n: int, steps: int, with_position: bool = True, rows_only: bool = False) -> Envelope:
     """Limits the reference reaches: velocity at 80 % of its peak, and (optionally)
-    the range of motion ending where the reference is at 70 % of the run."""
+    the range of motion ending where the reference is at 70 % of the run.
+
+    ``rows_only``: no reference governor and no tolerance band (the design before the
+    governor), so that the coupled QP is active on most steps.
+    """
     vmax = tuple(0.8 * 2 * C_REF[:n])
     _, qd = reference(n, steps)
+    extra: dict[str, object] = {}
+    if rows_only:
+        extra = {
+            "reference_governor": False,
+            "velocity_tolerance_rad_s": 0.0,
+            "position_tolerance_rad": 0.0,
+        }
     return Envelope(
         velocity_min=tuple(-v for v in vmax),
         velocity_max=vmax,
@@ -53,6 +74,7 @@ def envelope(n: int, steps: int, with_position: bool = True) -> Envelope:
         position_max=tuple(qd[int(0.7 * steps)]) if with_position else np.inf,
         period_s=T,
         penalty=1e4,
+        **extra,  # type: ignore[arg-type]
     )
 
 
@@ -143,25 +165,66 @@ def time_loop(
     return times[steps // 10 :] / 1000.0
 
 
-def mfacc(n: int, qp: str, env: bool, steps: int, with_position: bool = True) -> FFDLMFACC:
+def mfacc(
+    n: int, qp: str, env: bool, steps: int, with_position: bool = True, rows_only: bool = False
+) -> FFDLMFACC:
     return FFDLMFACC(
         n,
         **PAPER,
         **LIMITS,
         gamma=GAMMA[n],
         qp=qp,  # type: ignore[arg-type]
-        envelope=envelope(n, steps, with_position) if env else None,
+        envelope=envelope(n, steps, with_position, rows_only) if env else None,
+        on_qp_failure="clip",
     )
 
 
-def hildreth_vs_piqp(n: int, steps: int, with_position: bool) -> dict[str, float]:
-    """Hildreth (paper settings) shadowing PIQP on the coupled problem."""
+class SolveTimer:
+    """Wraps a controller's QP backend and records the wall time of each solve (µs)."""
+
+    def __init__(self, ctrl: FFDLMFACC) -> None:
+        solver = ctrl._solver  # a benchmark may look inside
+        assert solver is not None
+        self.inner = solver
+        self.name = solver.name
+        self.times: list[float] = []
+        ctrl._solver = self  # type: ignore[assignment]
+        ctrl.reset()  # the hot path binds the backend when it is built
+
+    def solve(self, *args: object, **kwargs: object) -> object:
+        t0 = time.perf_counter_ns()
+        res = self.inner.solve(*args, **kwargs)  # type: ignore[arg-type]
+        self.times.append((time.perf_counter_ns() - t0) / 1000.0)
+        return res
+
+
+def plant_excursions(
+    n: int, steps: int, with_position: bool, rows_only: bool
+) -> tuple[float, float]:
+    """Largest velocity (rad/s) and position (rad) beyond the limits, PIQP backend."""
     yd, _ = reference(n, steps)
     plant = Plant(n)
-    ref = mfacc(n, "piqp", True, steps, with_position)
-    hil = mfacc(n, "hildreth", True, steps, with_position)
+    c = mfacc(n, "piqp", True, steps, with_position, rows_only)
+    env = envelope(n, steps, with_position)
+    v_hi, q_hi = np.asarray(env.velocity_max), np.asarray(env.position_max)
+    pv, pq = 0.0, 0.0
+    for s in range(steps):
+        plant.step(c.step(plant.y, yd[s + 1], q=plant.q))
+        if not np.isfinite(plant.y).all() or np.abs(plant.y).max() > 1e3:
+            return np.inf, np.inf
+        pv = max(pv, float(np.max(np.abs(plant.y) - v_hi)))
+        pq = max(pq, float(np.max(plant.q - q_hi)), float(np.max(-0.2 - plant.q)))
+    return pv, (pq if with_position else float("nan"))
+
+
+def hildreth_vs_piqp(n: int, steps: int, with_position: bool) -> dict[str, float]:
+    """Hildreth (paper settings) shadowing PIQP on the coupled problem (rows only)."""
+    yd, _ = reference(n, steps)
+    plant = Plant(n)
+    ref = mfacc(n, "piqp", True, steps, with_position, rows_only=True)
+    hil = mfacc(n, "hildreth", True, steps, with_position, rows_only=True)
     err_u, err_qp, viol, box_viol, sweeps, maxed = [], [], [], [], [], 0
-    excess_ref, env = [], envelope(n, steps, with_position)
+    excess_ref, env = [], envelope(n, steps, with_position, rows_only=True)
     v_hi, q_hi = np.asarray(env.velocity_max), np.asarray(env.position_max)
     plant_v, plant_q = 0.0, 0.0
     for s in range(steps):
@@ -202,37 +265,63 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=5000, help="steps per timing run")
     args = parser.parse_args()
     steps = args.steps
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     print(f"FFDL-MFACC step time, closed loop, {steps} steps per row (µs; first 10 % dropped)")
-    header = f"{'n':>2} {'backend':<22} {'envelope':<8} {'median':>9} {'p99':>9} {'x naive':>8}"
+    print(f"load average (1, 5, 15 min): {load} on {os.cpu_count()} CPUs")
+    header = (
+        f"{'n':>2} {'backend':<22} {'envelope':<10} {'median':>8} {'p95':>8} {'p99':>9} "
+        f"{'x naive':>8} {'solves':>7} {'solve med':>9} {'solve p99':>9}"
+    )
     print(header)
     print("-" * len(header))
     for n in (3, 5):
         naive = NaiveMFACC(n, GAMMA[n])
         t_naive = time_loop(lambda y, r, q, c=naive: c.step(y, r), n, steps)
         med_naive = float(np.median(t_naive))
-        rows: list[tuple[str, bool, np.ndarray]] = []
-        for qp, env in [
-            ("auto", False),
-            ("hildreth", False),
-            ("piqp", False),
-            ("auto", True),
-            ("hildreth", True),
-            ("piqp", True),
+        rows: list[tuple[str, str, np.ndarray, list[float]]] = []
+        for qp, env, rows_only in [
+            ("auto", False, False),
+            ("hildreth", False, False),
+            ("piqp", False, False),
+            ("auto", True, False),
+            ("hildreth", True, False),
+            ("piqp", True, False),
+            ("hildreth", True, True),
+            ("piqp", True, True),
         ]:
-            c = mfacc(n, qp, env, steps)
+            c = mfacc(n, qp, env, steps, rows_only=rows_only)
             label = f"{qp} ({c.backend})" if qp == "auto" else qp
-            rows.append((label, env, time_loop(lambda y, r, q, c=c: c.step(y, r, q=q), n, steps)))
-        rows.append(("naive eqs. 23-25", False, t_naive))
-        for label, env, t in rows:
+            timer = SolveTimer(c) if env else None
+            t = time_loop(lambda y, r, q, c=c: c.step(y, r, q=q), n, steps)
+            kind = ("rows only" if rows_only else "default") if env else "no"
+            rows.append((label, kind, t, timer.times[steps // 10 :] if timer else []))
+        rows.append(("naive eqs. 23-25", "no", t_naive, []))
+        for label, kind, t, st in rows:
             med = float(np.median(t))
+            solves = f"{len(st) / len(t):>6.0%}" if kind != "no" else f"{'-':>7}"
+            s_med = f"{np.median(st):>9.1f}" if st else f"{'-':>9}"
+            s_p99 = f"{np.percentile(st, 99):>9.1f}" if st else f"{'-':>9}"
             print(
-                f"{n:>2} {label:<22} {'yes' if env else 'no':<8} {med:>9.1f} "
-                f"{float(np.percentile(t, 99)):>9.1f} {med_naive / med:>7.2f}x"
+                f"{n:>2} {label:<22} {kind:<10} {med:>8.1f} {np.percentile(t, 95):>8.1f} "
+                f"{np.percentile(t, 99):>9.1f} {med_naive / med:>7.2f}x {solves} {s_med} {s_p99}"
             )
     print()
+    print("Plant excursions beyond the envelope (PIQP backend; inf = diverged)")
+    print(
+        f"{'n':>2} {'limits':<26} {'envelope':<10} {'velocity (rad/s)':>17} {'position (rad)':>15}"
+    )
+    for with_position in (False, True):
+        for n in (3, 5):
+            for rows_only in (False, True):
+                pv, pq = plant_excursions(n, steps, with_position, rows_only)
+                lim = "velocity + range of motion" if with_position else "velocity"
+                kind = "rows only" if rows_only else "default"
+                print(f"{n:>2} {lim:<26} {kind:<10} {pv:>17.3e} {pq:>15.3e}")
+    print()
     print("Hildreth (iter_max = 20, eps0 = 0.01) vs PIQP on the coupled envelope problem")
-    print("  (envelope-row violations are in rad/s; position limits enter the rows as")
-    print("  velocity bounds (q_max - q)/T, so v rad/s there is v·T rad of position)")
+    print("  (rows only, so that they are active; envelope-row violations are in rad/s;")
+    print("  position limits enter the rows as velocity bounds (q_max - q)/T, so v rad/s")
+    print("  there is v·T rad of position)")
     for with_position in (False, True):
         print(f"  envelope: velocity{' + range of motion' if with_position else ' only'}")
         for n in (3, 5):

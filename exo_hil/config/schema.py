@@ -133,7 +133,7 @@ class EnvelopeConfig:
     velocity_max_rad_s: tuple[float, ...] = per_joint(2.0, "|q̇| limit", gt=0)
     position_min_rad: tuple[float, ...] = per_joint(-1.4, "range of motion, lower end")
     position_max_rad: tuple[float, ...] = per_joint(2.4, "range of motion, upper end")
-    penalty: float = setting(1e6, "weight of the slack", gt=0)
+    penalty: float = setting(1e4, "weight of the slack (scaled per row by 1/‖ψ̂2 row‖²)", gt=0)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,8 @@ differs from its sign in ψ̂k(1) (Decision of spec §2; off-diagonals start at 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -86,14 +88,18 @@ class PPJMEstimator:
         self.neg_psi2_t = self._neg_t[n:]  # -ψ̂2ᵀ view
         self._sign1 = (-np.sign(np.diagonal(p1))).tolist()
         self._sign2 = (-np.sign(np.diagonal(p2))).tolist()
-        self.w = np.zeros(5 * n)
+        # w has one spare block after r: the controller copies q there so that one
+        # dot product over w[2n:] checks Δy(s), r and q for NaN/inf together
+        self.w = np.zeros(6 * n)
         self.v = self.w[: 3 * n]
-        self.z = self.w[2 * n :]
+        self.z = self.w[2 * n : 5 * n]
+        self.check = self.w[2 * n :]
+        self.spare = self.w[5 * n :]
         self.h = self.w[: 2 * n]
         self.dy_prev = self.w[:n]
         self.du_prev = self.w[n : 2 * n]
         self.dy = self.w[2 * n : 3 * n]
-        self.r = self.w[4 * n :]
+        self.r = self.w[4 * n : 5 * n]
         self._g = np.empty(n)
         self._g_row = self._g.reshape(1, n)
         self._h_col = self.h.reshape(-1, 1)
@@ -102,6 +108,7 @@ class PPJMEstimator:
         self.norm2_sq = self._init_n2
         self.reset1 = False
         self.reset2 = False
+        self._update = self.kernel()
 
     def reset(self) -> None:
         """Return to ψ̂k(1)."""
@@ -167,31 +174,82 @@ class PPJMEstimator:
         shape (n,), finite) before calling; nothing is checked here. Afterwards
         ``norm2_sq`` holds ||ψ̂2(s)||_F² (ψ̂1's norm: :meth:`psi1_norm_sq`).
         """
+        self._update()
+
+    def kernel(self) -> Callable[[], float]:
+        """Return :meth:`update_in_place` as a closure that also returns ``norm2_sq``.
+
+        :meth:`update_in_place` runs this closure too. Every buffer is bound as a
+        closure variable: attribute look-ups cost about as much as two numpy calls at
+        n = 5. Scalar dot products are (1, m)·(m,) products into a 1-element buffer,
+        read with ``item()`` (~0.25 µs cheaper than a 1-D dot returning a numpy
+        scalar). The closure stays valid across :meth:`reset` (buffers are reused).
+        """
+        n = self.n
         h = self.h
-        hh = float(h.dot(h))
-        self.reset1 = self.reset2 = False
-        if hh == 0.0:
-            return  # the update term is exactly zero; norms and signs are unchanged
+        v = self.v
+        a = self._a
         g = self._g
-        self.v.dot(self._a, out=g)  # g(s), eq. (23)
         k = self._k
-        k[()] = -self.theta / (self.zeta + hh)  # 0-d array: no scalar conversion per op
-        np.multiply(g, k, out=g)
+        theta = self.theta
+        zeta = self.zeta
         outer = self._outer
-        self._h_col.dot(self._g_row, out=outer)
-        psi_t = self._neg_t  # holds -Ψᵀ: -Ψᵀ(s) = -Ψᵀ(s-1) - ϑ/D ΔH gᵀ
-        np.add(psi_t, outer, out=psi_t)
-        f2 = self._flat2
+        h_col = self._h_col
+        g_row = self._g_row
+        psi_t = self._neg_t
+        top = psi_t[:n]
+        bottom = psi_t[n:]
+        init_top = self._init_neg[:n]
+        init_bottom = self._init_neg[n:]
+        f1, f2 = self._flat1, self._flat2
+        d1, d2 = self._diag1, self._diag2
+        s1, s2 = self._sign1, self._sign2
         b2 = self._b2
-        if self._reset_needed(self._flat1, self._diag1, self._sign1, b2):
-            psi_t[: self.n] = self._init_neg[: self.n]
-            self.reset1 = True
-        if self._reset_needed(f2, self._diag2, self._sign2, b2):
-            psi_t[self.n :] = self._init_neg[self.n :]
-            self.reset2 = True
-            self.norm2_sq = self._init_n2
-        else:
-            self.norm2_sq = float(f2.dot(f2))
+        init_n2 = self._init_n2
+        needed = self._reset_needed
+        add = np.add
+        mul = np.multiply
+        # the usual ψ̂k(1) (identity): all diagonal signs +1, stored as -1 in -Ψᵀ;
+        # then eq. (24) reads "some -ψ̂_ii >= 0, or ||ψ̂k||_F < b" (the diagonal
+        # bounds the norm from below, so the dot product is rarely needed)
+        plain = max(s1) < 0.0 and max(s2) < 0.0
+        h_row = h.reshape(1, -1)
+        f2_row = f2.reshape(1, -1)
+        one = np.empty(1)
+        item = one.item
+
+        def update() -> float:
+            h_row.dot(h, one)
+            hh = item()
+            if hh == 0.0:
+                self.reset1 = self.reset2 = False
+                return self.norm2_sq
+            v.dot(a, g)
+            k[()] = -theta / (zeta + hh)
+            mul(g, k, g)
+            h_col.dot(g_row, outer)
+            add(psi_t, outer, psi_t)
+            v1 = d1.tolist()
+            v2 = d2.tolist()
+            if plain and max(v1 + v2) < 0.0 and v1[0] * v1[0] >= b2 and v2[0] * v2[0] >= b2:
+                r1 = r2 = False  # signs kept and ||ψ̂k||_F >= |ψ̂k[0, 0]| >= b
+            else:
+                r1 = needed(f1, d1, s1, b2)
+                r2 = needed(f2, d2, s2, b2)
+            if r1:
+                top[...] = init_top
+            self.reset1 = r1
+            self.reset2 = r2
+            if r2:
+                bottom[...] = init_bottom
+                n2 = init_n2
+            else:
+                f2_row.dot(f2, one)
+                n2 = item()
+            self.norm2_sq = n2
+            return n2
+
+        return update
 
     def psi1_norm_sq(self) -> float:
         """||ψ̂1(s)||_F²."""

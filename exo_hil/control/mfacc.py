@@ -8,9 +8,18 @@ Per sample s (spec §3-§5):
    ``Θ_unc = ρ Γ ψ̂2ᵀ e* / (λ + ||ψ̂2||²)`` (eqs. 14, 25).
 3. The QP (eqs. 17-20) ``min ½ΘᵀEΘ + ΘᵀF`` s.t. ``u_LB <= Θ <= u_UB`` (eq. 15)
    with ``E = (λ + ||ψ̂2||²) I`` and ``F = -E Θ_unc``; optionally plus the soft
-   patient-safety envelope (spec §7), which couples the joints.
+   patient-safety envelope (spec §7, :mod:`~exo_hil.control.envelope`), which
+   first clips y_d(s+1) into the admissible band (reference governor) and adds
+   soft rows that couple the joints; the QP is solved only when the clip of
+   Θ_unc violates a row (otherwise that clip is the exact optimum).
 4. ``u(s) = u(s-1) + Θ*`` with Θ* projected into the hard box (Γ inside the
    optimisation, never applied again: Decision of spec §3).
+
+Hot path: with the paper's box problem (backend clip/auto, or hildreth, whose
+Algorithm 1 provably ends at the clip there: :func:`~exo_hil.control.qp.
+hildreth_box_sweeps`), or an envelope, and no ``u_applied`` and a non-empty box,
+the step runs as one closure (:mod:`~exo_hil.control._fastpath`) with the same
+arithmetic; other steps take the general path below.
 """
 
 from __future__ import annotations
@@ -23,11 +32,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from exo_hil.control._checks import FloatArray, check_n, per_joint, positive, vector
+from exo_hil.control._fastpath import FastStep, make_box_step, make_rows_step
 from exo_hil.control.envelope import Envelope, EnvelopeRows
 from exo_hil.control.estimator import PPJMEstimator
 from exo_hil.control.limits import ActuatorLimits, empty_box_increment
 from exo_hil.control.protocol import InfoValue, Observation, info_value
-from exo_hil.control.qp import QPSolver, QPStatus, make_qp_solver
+from exo_hil.control.qp import QPSolver, QPStatus, hildreth_box_sweeps, make_qp_solver
 from exo_hil.control.step_info import StepInfo
 from exo_hil.errors import ControlError, SolverError
 
@@ -126,6 +136,14 @@ class FFDLMFACC:
             self._rows = None
         self._solver = self._pick_solver(qp, coupled_qp, hildreth_iter_max, hildreth_eps0)
         self.backend = "clip" if self._solver is None else self._solver.name
+        # Hildreth on the box problem ends exactly at the clip (qp.hildreth_box_sweeps):
+        # the hot path computes the clip and reports Algorithm 1's sweep count lazily.
+        # Below eps0 = 1e-9 round-off could cost extra sweeps: run the solver itself.
+        self._box_hildreth = (
+            qp == "hildreth" and self._rows is None and float(hildreth_eps0) >= 1e-9
+        )
+        self._hildreth_settings = (int(hildreth_iter_max), float(hildreth_eps0))
+        self._fast: FastStep | None = None
         self._u_init = per_joint(u0, n, "u0 (N·m)")
         self._y_init = per_joint(y0, n, "y0 (rad/s)")
         self._neg_rho_gamma = -self.rho * self.gamma
@@ -214,6 +232,11 @@ class FFDLMFACC:
         self._hv = np.zeros(m)
         if self._rows is not None:
             self._rows.set_slack_columns(self._G)
+        self._G_theta = self._G[:, :n]
+        self._y0 = np.empty(n)
+        self._x_clip = np.zeros(nx)
+        self._p_slack = np.zeros(ns)
+        self._slack_diag = (np.arange(n, nx), np.arange(n, nx))
         self._g_box = np.zeros((0, nx), order="F")
         self._h_box = np.zeros(0)
 
@@ -236,6 +259,13 @@ class FFDLMFACC:
         self._maybe_empty = bool(
             (self._u_init < lim.u_min).any() or (self._u_init > lim.u_max).any()
         )
+        self._fast_last = False
+        rows = self._rows
+        if self._solver is None or self._box_hildreth:
+            self._fast = make_box_step(self, _clip)
+        elif rows is not None:
+            rows_step = make_rows_step(self, _clip)
+            self._fast = make_box_step(self, _clip, rows.govern, rows_step, rows.needs_q)
 
     @property
     def u_prev(self) -> FloatArray:
@@ -271,6 +301,19 @@ class FFDLMFACC:
         SolverError
             The QP backend failed and ``on_qp_failure="raise"``.
         """
+        fast = self._fast
+        if fast is not None and not self._maybe_empty:
+            return fast(y, y_ref_next, q, u_applied)
+        return self._step_general(y, y_ref_next, q, u_applied)
+
+    def _step_general(
+        self,
+        y: ArrayLike,
+        y_ref_next: ArrayLike,
+        q: ArrayLike | None,
+        u_applied: ArrayLike | None,
+    ) -> FloatArray:
+        """The general path of :meth:`step` (any backend, empty boxes)."""
         n = self.n
         yv = y if type(y) is np.ndarray and y.dtype is _F64 else np.asarray(y, dtype=_F64)
         yd = (
@@ -293,6 +336,8 @@ class FFDLMFACC:
             qv = vector(q, n, "q (rad)")
         elif self._needs_q:
             raise ControlError("expected q (rad, shape (n,)) with range-of-motion limits, got None")
+        if self._rows is not None:  # the envelope's reference governor
+            yd = self._rows.govern(yd, qv)
         est = self.estimator
         u_m1 = self._u_m1
         du_prev = self._du_prev
@@ -318,21 +363,7 @@ class FFDLMFACC:
         inv[()] = 1.0 / e_scale
         np.multiply(th_unc, inv, out=th_unc)  # Θ_unc = -E⁻¹F, eq. (25) with ξ = 0
         np.copyto(self._y_prev, yv)
-        if self._solver is None and not maybe_empty:
-            # Paper's box problem with a box known to be non-empty (u(s-1) is our own
-            # command, inside [U_min, U_max]): the exact optimum is the clip of Θ_unc
-            # to [u_LB, u_UB] of eq. (15). For intervals that intersect, clipping to
-            # the rate range and then to the amplitude range is that same clip. The
-            # result goes straight into Δu(s-1) of the next step.
-            _clip(th_unc, self._du_min, self._du_max, out=du_prev)
-            amp = self._amp
-            np.subtract(self._u_box, u_m1, out=amp)
-            _clip(du_prev, self._amp_lo, self._amp_hi, out=du_prev)
-            np.copyto(self._dy_prev, dy)
-            np.add(u_m1, du_prev, out=u_m1)
-            self._had_empty = False
-            self._steps += 1
-            return u_m1.copy()
+        self._fast_last = False
         self._maybe_empty_now = maybe_empty
         u = self._general_step(e_scale, yd, e, qv)
         np.copyto(self._dy_prev, dy)
@@ -429,6 +460,22 @@ class FFDLMFACC:
             y0 = yd - e  # ŷ0 = y + ψ̂1 Δy = y_d(s+1) - e*
             rows.fill(self._G, self._hv, self._neg_psi2_t, y0, q)
             G, hv = self._G, self._hv
+            th = self._th
+            np.maximum(self._th_unc, lb, out=th)
+            np.minimum(th, ub, out=th)
+            # The clip of Θ_unc minimises the Θ part of the cost over the box and σ = 0
+            # the slack part; if it satisfies every row with σ = 0 it is the exact
+            # optimum: no solve (and the step equals the no-envelope step).
+            if (self._G_theta.dot(th) <= hv).all():
+                self._x_clip[:n] = th
+                np.copyto(self._th_qp, th)
+                self._status = QPStatus.SOLVED
+                self._iters = 0
+                self._backend_used = self._solver.name
+                self._viol_src = (self._x_clip, lb, ub, G, hv, True)
+                return
+            rows.slack_weights(self._neg_psi2_t, self._p_slack)
+            self._P[self._slack_diag] = self._p_slack
         else:
             G, hv = self._g_box, self._h_box
         res = self._solver.solve(self._P, qv, G, hv, x_lb=self._xlb, x_ub=self._xub)
@@ -458,7 +505,7 @@ class FFDLMFACC:
     def last(self) -> StepInfo:
         """Internals of the last step (copies); before any step, the initial state."""
         n = self.n
-        ok = self._steps > 0
+        ok = self._steps > 0 or self._fast_last
         est = self.estimator
         zeros = np.zeros(n)
         u = self._u_m1.copy()
@@ -467,8 +514,15 @@ class FFDLMFACC:
         lim = self.limits
         lb = np.maximum(lim.du_min, lim.u_min - u_prev)
         ub = np.minimum(lim.du_max, lim.u_max - u_prev)
-        clip = self._backend_used == "clip"
-        viol = self._violations() if ok else (0.0, 0.0, 0.0)
+        fast = self._fast_last and ok
+        backend = self.backend if fast else self._backend_used
+        clip = fast or self._backend_used == "clip"
+        viol = self._violations() if ok and not fast else (0.0, 0.0, 0.0)
+        status, iters = self._status, self._iters
+        if fast:
+            status, iters = QPStatus.SOLVED, 0
+            if self._box_hildreth:  # Algorithm 1's own count on this box problem
+                iters, status = hildreth_box_sweeps(self._th_unc, th, *self._hildreth_settings)
         return StepInfo(
             psi1=est.psi1,
             psi2=est.psi2,
@@ -484,9 +538,9 @@ class FFDLMFACC:
             active_lower=(th <= lb + _ACTIVE_TOL) & ok,
             active_upper=(th >= ub - _ACTIVE_TOL) & ok,
             empty_box=self._empty.copy() if self._had_empty else np.zeros(n, dtype=bool),
-            backend=self._backend_used,
-            status=self._status,
-            iterations=self._iters,
+            backend=backend,
+            status=status,
+            iterations=iters,
             box_violation=viol[0],
             envelope_row_violation=viol[1],
             envelope_excess=viol[2],
@@ -503,7 +557,7 @@ class FFDLMFACC:
         box = max(0.0, float((lb - xt).max()), float((xt - ub).max()))
         if not has_rows:
             return box, 0.0, 0.0
-        th = self._th
+        th = self._du_prev  # the applied Θ*(s)
         row = max(0.0, float((G @ x - hv).max()))
         excess = max(0.0, float((G[:, :n] @ th - hv).max()))
         return box, row, excess

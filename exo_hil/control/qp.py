@@ -211,6 +211,41 @@ class HildrethSolver:
         return xi, sweeps, converged, infeasible
 
 
+def hildreth_box_sweeps(
+    x_unc: FloatArray, x_clip: FloatArray, iter_max: int, eps0: float
+) -> tuple[int, QPStatus]:
+    """Sweeps and status of Algorithm 1 on the paper's box problem, without running it.
+
+    The problem (posed divided by E, as the controller does): ``P = I``, ``q = -x_unc``,
+    bounds ``lb <= x <= ub`` (folded into rows ``G = [I; -I]``, ``h = [ub; -lb]``),
+    ``x_clip = clip(x_unc, lb, ub)`` with ``lb <= ub``.
+
+    Proof that Algorithm 1 ends at ``x_clip``: ``H = G Gᵀ`` couples row i (upper)
+    only with row n+i (lower), with ``H_ii = 1`` and ``H_{i,n+i} = -1``;
+    ``K = h - G x_unc`` gives ``K_i = ub_i - x_unc_i``, ``K_{n+i} = x_unc_i - lb_i``.
+    Sweep 1, row i: ``ξ_i = max(0, x_unc_i - ub_i)``; row n+i:
+    ``ξ_{n+i} = max(0, ξ_i + lb_i - x_unc_i)``, which is ``lb_i - x_unc_i`` if
+    ``x_unc_i < lb_i`` and 0 otherwise (``ξ_i > 0`` implies ``ξ_i + lb_i - x_unc_i
+    = lb_i - ub_i <= 0``). Then ``x = x_unc - Gᵀξ = x_unc - ξ_i + ξ_{n+i} = x_clip``,
+    and sweep 2 reproduces every ξ (each row's right-hand side is unchanged), so its
+    change is zero up to round-off (a few ulp, far below any ``eps0 >= 1e-9``).
+    With the stopping rule of Algorithm 1 (``||ξ^k - ξ^{k-1}||_2 < eps0``, after the
+    feasibility short cut) the count is therefore: 0 if ``x_unc`` is feasible; 1 if
+    sweep 1 moved ξ by less than eps0, i.e. ``||x_unc - x_clip||_2 < eps0``; else 2
+    (1 with ``MAX_ITER`` if ``iter_max == 1``). ``tests/control/test_qp.py`` checks
+    this against :class:`HildrethSolver` itself.
+    """
+    d = x_unc - x_clip
+    change2 = float(d.dot(d))
+    if change2 == 0.0:
+        return 0, QPStatus.SOLVED
+    if change2 < eps0 * eps0:
+        return 1, QPStatus.SOLVED
+    if iter_max == 1:
+        return 1, QPStatus.MAX_ITER
+    return 2, QPStatus.SOLVED
+
+
 _PIQP_STATUS: dict[int, QPStatus] = {
     1: QPStatus.SOLVED,
     -1: QPStatus.MAX_ITER,
@@ -313,24 +348,42 @@ def _polish(
     x: FloatArray,
     tight: float = 1e-6,
 ) -> FloatArray:
-    """Exact solution on the active set guessed from x, if it checks out; else x."""
+    """Exact solution on the active set guessed from x, if it checks out; else x.
+
+    A pair of tight rows ``a x <= b`` and ``-a x <= -b`` (a fixed variable,
+    ``x_lb == x_ub``) is one equality: it enters the KKT system once and its
+    multiplier may have either sign (keeping both would make the system singular).
+    """
     Ga, ha = _rows_with_bounds(G, h, x_lb, x_ub)
-    act = (ha - Ga @ x) <= tight * (1.0 + np.abs(ha))
-    k = int(np.count_nonzero(act))
+    act_idx = np.flatnonzero((ha - Ga @ x) <= tight * (1.0 + np.abs(ha))).tolist()
+    keep: list[int] = []
+    equality: list[bool] = []
+    for i in act_idx:
+        partner = next(
+            (k for k, j in enumerate(keep) if np.array_equal(Ga[j], -Ga[i]) and ha[j] == -ha[i]),
+            None,
+        )
+        if partner is None:
+            keep.append(i)
+            equality.append(False)
+        else:
+            equality[partner] = True
+    k = len(keep)
     nx = x.shape[0]
     if k > nx:
         return x
-    A = Ga[act]
+    A = Ga[keep]
     kkt = np.zeros((nx + k, nx + k))
     kkt[:nx, :nx] = P
     kkt[:nx, nx:] = A.T
     kkt[nx:, :nx] = A
-    rhs = np.concatenate([-q, ha[act]])
+    rhs = np.concatenate([-q, ha[keep]])
     try:
         sol = np.linalg.solve(kkt, rhs)
     except np.linalg.LinAlgError:
         return x
     xp, lam = sol[:nx], sol[nx:]
+    lam = np.where(equality, np.abs(lam), lam) if k else lam
     scale = 1.0 + float(np.max(np.abs(ha), initial=0.0))
     if (lam >= -1e-9 * (1.0 + float(np.max(np.abs(lam), initial=0.0)))).all() and (
         Ga @ xp <= ha + 1e-12 * scale

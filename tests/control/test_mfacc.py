@@ -156,14 +156,26 @@ def test_u0_outside_range_is_handled_on_first_step() -> None:
     assert c.last.empty_box.tolist() == [True]
 
 
-def test_envelope_keeps_prediction_inside_velocity_limit() -> None:
-    env = Envelope(velocity_min=-0.05, velocity_max=0.05, penalty=1e6)
+def test_envelope_governs_reference_and_rows_hold_prediction() -> None:
     free = paper_mfacc(1, qp="piqp", gamma=1.0, du_min=-1.0, du_max=1.0)
-    held = paper_mfacc(1, qp="piqp", gamma=1.0, du_min=-1.0, du_max=1.0, envelope=env)
     u_free = free.step(np.zeros(1), np.array([1.0]))
-    u_held = held.step(np.zeros(1), np.array([1.0]))
-    # ψ̂2 = 1, ŷ0 = 0: prediction = Θ; free Θ = 1/1.6, held Θ ≈ 0.05
+    # ψ̂2 = 1, ŷ0 = 0: prediction = Θ; free Θ = 1/1.6
     np.testing.assert_allclose(u_free, [1.0 / 1.6], rtol=1e-7)  # PIQP, no polish
+    # governor: the reference is clipped to 0.05 rad/s, Θ = 0.05/1.6, rows inactive
+    env = Envelope(velocity_min=-0.05, velocity_max=0.05, penalty=1e6)
+    gov = paper_mfacc(1, qp="piqp", gamma=1.0, du_min=-1.0, du_max=1.0, envelope=env)
+    np.testing.assert_allclose(gov.step(np.zeros(1), np.array([1.0])), [0.05 / 1.6], rtol=1e-15)
+    assert gov.last.iterations == 0 and gov.last.envelope_excess == 0.0
+    # rows only (no governor, no band): the QP holds the prediction at 0.05 rad/s
+    env = Envelope(
+        velocity_min=-0.05,
+        velocity_max=0.05,
+        penalty=1e6,
+        reference_governor=False,
+        velocity_tolerance_rad_s=0.0,
+    )
+    held = paper_mfacc(1, qp="piqp", gamma=1.0, du_min=-1.0, du_max=1.0, envelope=env)
+    u_held = held.step(np.zeros(1), np.array([1.0]))
     np.testing.assert_allclose(u_held, [0.05], atol=1e-4)
     info = held.last
     assert info.envelope_excess < 1e-4
@@ -172,7 +184,14 @@ def test_envelope_keeps_prediction_inside_velocity_limit() -> None:
 
 def test_envelope_hildreth_error_is_measured() -> None:
     env = Envelope(
-        velocity_min=-0.05, velocity_max=0.05, position_min=-0.1, position_max=0.1, penalty=1e4
+        velocity_min=-0.05,
+        velocity_max=0.05,
+        position_min=-0.1,
+        position_max=0.1,
+        penalty=1e4,
+        reference_governor=False,  # rows only, no band: they are active here
+        velocity_tolerance_rad_s=0.0,
+        position_tolerance_rad=0.0,
     )
     rng = np.random.default_rng(0)
     psi2 = np.array([[1.0, 0.6, 0.2], [0.5, 1.0, 0.4], [0.3, 0.6, 1.0]])
@@ -313,17 +332,37 @@ def test_tracks_paper_velocity_reference_on_integrator_plant() -> None:
     assert (rms < 0.02).all(), rms
 
 
-def test_range_of_motion_rows_one_step_and_barrier_gain() -> None:
-    # ψ̂2 = 1, y = 0 (ŷ0 = 0), q 0.1 rad below q_max: the prediction may reach
-    # (q_max - q)/T = 100 rad/s by default, α (q_max - q) = 0.2 rad/s with α = 2/s.
+def test_range_of_motion_governor_gain_and_one_step_rows() -> None:
+    # ψ̂2 = 1, y = 0 (ŷ0 = 0), q 0.1 rad below q_max. Governor with α = 2/s: the
+    # reference becomes α (q_max - q) = 0.2 rad/s and Θ = 0.2/1.6; the rows (one-step,
+    # (q_max + tol - q)/T >= 100 rad/s) stay inactive. Without the governor only the
+    # rows act: inactive too, Θ = 1/1.6.
     kw = {"gamma": 1.0, "du_min": -1.0, "du_max": 1.0, "qp": "piqp"}
     q = np.array([0.9])
-    for gain, expected in [(None, 1.0 / 1.6), (2.0, 0.2)]:
-        env = Envelope(position_min=-1.0, position_max=1.0, penalty=1e6, position_gain_per_s=gain)
+    for governed, expected in [(True, 0.2 / 1.6), (False, 1.0 / 1.6)]:
+        env = Envelope(
+            position_min=-1.0,
+            position_max=1.0,
+            penalty=1e6,
+            position_gain_per_s=2.0,
+            reference_governor=governed,
+        )
         c = paper_mfacc(1, envelope=env, **kw)
         u = c.step(np.zeros(1), np.array([1.0]), q=q)
-        np.testing.assert_allclose(u, [expected], atol=1e-4)
+        np.testing.assert_allclose(u, [expected], rtol=1e-14)
+    # at the limit, rows without a band: q̂(s+1) <= q_max holds the prediction at 0
+    env = Envelope(
+        position_min=-1.0,
+        position_max=1.0,
+        penalty=1e6,
+        reference_governor=False,
+        position_tolerance_rad=0.0,
+    )
+    c = paper_mfacc(1, envelope=env, **kw)
+    np.testing.assert_allclose(c.step(np.zeros(1), np.ones(1), q=np.ones(1)), [0.0], atol=1e-5)
     with pytest.raises(ControlError, match="position_gain_per_s"):
         Envelope(position_gain_per_s=0.0)
     with pytest.raises(ControlError, match="position_gain_per_s"):
         Envelope(position_gain_per_s=2000.0, period_s=0.001)
+    with pytest.raises(ControlError, match="position_tolerance_rad"):
+        Envelope(position_tolerance_rad=-1.0)
