@@ -196,6 +196,9 @@ class DriveMaster:
         if frame.is_error_frame or (fid & 0x780) not in _DRIVE_ID_BASES or (fid & 0x7F) == 0:
             return  # not from a drive: another master's traffic, or our own echo
         if self.listener is not None:
+            # SocketCAN marks every frame that came from this host (all of vcan) as not
+            # rx; what the master receives is rx by definition
+            frame.is_rx = True
             self.listener.on_message_received(frame)
         self.counters.frames_received += 1
         try:
