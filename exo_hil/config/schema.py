@@ -75,6 +75,21 @@ class MfaccConfig:
     psi2_0: float = setting(1.0, "ψ̂2(1) = psi2_0 · I")
     hildreth_iter_max: int = setting(20, "Hildreth sweeps", ge=1, le=10000)
     hildreth_eps0: float = setting(0.01, "Hildreth stopping tolerance ε0", gt=0)
+    delay_compensation: str = setting(
+        "auto",
+        "not in the paper: account for the drives' one-sample transport delay (commands "
+        "applied at the next SYNC) in the estimator's data and the control law ('off' = "
+        "paper; 'auto' = on when drives.apply_at is 'sync')",
+        choices=("auto", "on", "off"),
+    )
+    dead_zone_rad_s: tuple[float, ...] = per_joint(
+        (0.1, 0.1, 0.1, 0.3, 0.1),
+        "not in the paper: dead zone on the estimator's one-step prediction error (robust "
+        "adaptive control), just above its noise floor with the default drives (17-bit "
+        "encoder, 250 Hz filter: p99 ≈ 0.09 rad/s; ≈ 0.2 on the light, weakly weighted "
+        "forearm_pronation joint); 0 = paper",
+        ge=0,
+    )
 
 
 @dataclass(frozen=True)

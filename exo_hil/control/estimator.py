@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from exo_hil.control._checks import FloatArray, check_n, positive, square, vector
+from exo_hil.control._checks import FloatArray, check_n, per_joint, positive, square, vector
 from exo_hil.errors import ControlError
 
 
@@ -32,6 +32,15 @@ class PPJMEstimator:
         Reset threshold on the Frobenius norm (b >= 0).
     psi1_0, psi2_0 : array_like, shape (n, n), optional
         Initial (and reset) values ψ̂1(1), ψ̂2(1); identity by default (spec §6).
+    dead_zone : float or array_like, shape (n,)
+        Per-output dead zone δ_i >= 0 on the prediction error, rad/s (not in the
+        paper; 0, the default, is the paper's eq. 23). Eq. (23) is then driven by
+        ``g̃_i = sign(g_i) max(|g_i| - δ_i, 0)`` instead of ``g_i``: the standard
+        dead-zone modification of robust adaptive control (Ioannou & Sun, *Robust
+        Adaptive Control*, §8.5.4; Hou & Jin's MFAC with bounded noise). With δ above
+        the noise floor of the one-step prediction error (velocity quantization,
+        differenced twice), noise alone can no longer drag ψ̂ away; real model errors
+        larger than δ still adapt.
 
     Notes
     -----
@@ -50,9 +59,16 @@ class PPJMEstimator:
         b: float = 1e-5,
         psi1_0: ArrayLike | None = None,
         psi2_0: ArrayLike | None = None,
+        dead_zone: ArrayLike = 0.0,
     ) -> None:
         self.n = n = check_n(n)
         self.theta = positive(theta, "theta (ϑ)", upper=2.0, closed=True)
+        dz = per_joint(dead_zone, n, "dead_zone (rad/s)")
+        if not (np.isfinite(dz).all() and (dz >= 0).all()):
+            raise ControlError(f"expected dead_zone >= 0 (rad/s) per output, got {dz}")
+        self.dead_zone = dz
+        self._dz_on = bool((dz > 0).any())
+        self._g_abs = np.empty(n)
         self.zeta = positive(zeta, "zeta (ζ)")
         if not (np.isfinite(b) and b >= 0):
             raise ControlError(f"expected reset threshold b >= 0, got {b!r}")
@@ -217,6 +233,9 @@ class PPJMEstimator:
         f2_row = f2.reshape(1, -1)
         one = np.empty(1)
         item = one.item
+        dz_on = self._dz_on
+        dz = self.dead_zone
+        g_abs = self._g_abs
 
         def update() -> float:
             h_row.dot(h, one)
@@ -225,6 +244,15 @@ class PPJMEstimator:
                 self.reset1 = self.reset2 = False
                 return self.norm2_sq
             v.dot(a, g)
+            if dz_on:  # dead zone: g_i -> sign(g_i) max(|g_i| - δ_i, 0)
+                np.abs(g, g_abs)
+                np.subtract(g_abs, dz, g_abs)
+                np.maximum(g_abs, 0.0, out=g_abs)
+                np.sign(g, g)
+                mul(g, g_abs, g)
+                if not g_abs.any():  # inside on every output: eq. (23) frozen
+                    self.reset1 = self.reset2 = False
+                    return self.norm2_sq
             k[()] = -theta / (zeta + hh)
             mul(g, k, g)
             h_col.dot(g_row, outer)

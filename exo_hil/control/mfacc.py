@@ -15,6 +15,18 @@ Per sample s (spec §3-§5):
 4. ``u(s) = u(s-1) + Θ*`` with Θ* projected into the hard box (Γ inside the
    optimisation, never applied again: Decision of spec §3).
 
+Beyond the paper (both off by default in this class, i.e. the paper's law; the
+runtime's configuration turns them on for realistic drives):
+
+- ``input_delay``: drives that apply a command at the next SYNC add one sample of
+  transport delay, so Δy(s) is caused by Δu(s-2), not Δu(s-1). The estimator is fed
+  the increment that produced the observed Δy and e* aims one delay ahead through the
+  data model (see the parameter).
+- ``dead_zone``: a dead zone on the estimator's prediction error (standard robust
+  adaptive control), so that velocity quantization noise -- whose difference has
+  lag-1 autocorrelation -0.5 and drags ψ̂1, the loop's damping term, toward 0 --
+  does not drive eq. (23).
+
 Hot path: with the paper's box problem (backend clip/auto, or hildreth, whose
 Algorithm 1 provably ends at the clip there: :func:`~exo_hil.control.qp.
 hildreth_box_sweeps`), or an envelope, and no ``u_applied`` and a non-empty box,
@@ -88,6 +100,22 @@ class FFDLMFACC:
         unconstrained increment (reported in ``last.status``).
     u0 : float or array_like, shape (n,)
         u(1) = u(2), N·m (paper: 0). y(1) = y(2) = 0 as in the paper, unless ``y0``.
+    input_delay : int
+        Known transport delay d >= 0 of the input, in samples, beyond the data
+        model's own one sample (not in the paper; 0, the default, is the paper). With
+        CANopen-style drives that apply a command at the *next* SYNC (``apply_at =
+        "sync"``), the torque sent at s first acts on [s+1, s+2], so d = 1. Then
+        (a) the estimator is fed the increment that actually produced Δy(s),
+        ``Δu(s-1-d)``, instead of ``Δu(s-1)``; and (b) the control law aims one
+        delay ahead: the in-flight increments ``Δu(s-d) .. Δu(s-1)`` are run through
+        the data model (``Δŷ(k+1) = ψ̂1 Δŷ(k) + ψ̂2 Δu(k-d)``, a Smith-predictor-like
+        step) to ŷ(s+d), Δŷ(s+d), and eq. (25) uses
+        ``e*(s) = y_d(s+1+d) - ŷ(s+d) - ψ̂1 Δŷ(s+d)`` with ``y_d(s+1+d)`` linearly
+        extrapolated from y_d(s) (the previous ``y_ref_next``) and y_d(s+1).
+        QP, Γ, limits: unchanged.
+    dead_zone : float or array_like, shape (n,)
+        Per-output dead zone on the estimator's prediction error, rad/s (not in the
+        paper; 0 = paper); see :class:`~exo_hil.control.estimator.PPJMEstimator`.
     """
 
     def __init__(
@@ -115,8 +143,17 @@ class FFDLMFACC:
         piqp_polish: bool = False,
         u0: ArrayLike = 0.0,
         y0: ArrayLike = 0.0,
+        input_delay: int = 0,
+        dead_zone: ArrayLike = 0.0,
     ) -> None:
         self.n = n = check_n(n)
+        if isinstance(input_delay, bool) or not isinstance(input_delay, (int, np.integer)):
+            raise ControlError(
+                f"expected input_delay as an int >= 0 (samples), got {input_delay!r}"
+            )
+        if not 0 <= int(input_delay) <= 10:
+            raise ControlError(f"expected 0 <= input_delay <= 10 (samples), got {input_delay}")
+        self.input_delay = int(input_delay)
         self.rho = positive(rho, "rho (ρ)", upper=1.0, closed=True)
         self.lam = positive(lam, "lam (λ)")
         self.gamma = per_joint(gamma, n, "gamma (Γ diagonal)")
@@ -125,7 +162,9 @@ class FFDLMFACC:
         self.limits = ActuatorLimits.build(
             n, du_min=du_min, du_max=du_max, u_min=u_min, u_max=u_max
         )
-        self.estimator = PPJMEstimator(n, theta=theta, zeta=zeta, b=b, psi1_0=psi1_0, psi2_0=psi2_0)
+        self.estimator = PPJMEstimator(
+            n, theta=theta, zeta=zeta, b=b, psi1_0=psi1_0, psi2_0=psi2_0, dead_zone=dead_zone
+        )
         if on_qp_failure not in ("raise", "clip"):
             raise ControlError(f"expected on_qp_failure 'raise' or 'clip', got {on_qp_failure!r}")
         self.on_qp_failure = on_qp_failure
@@ -202,6 +241,10 @@ class FFDLMFACC:
         self._du_min, self._du_max = lim.du_min, lim.du_max
         self._needs_q = self._rows is not None and self._rows.needs_q
         self._e = np.empty(n)
+        d = self.input_delay
+        self._du_hist = np.zeros((d, n))  # [Δu(s-1-d) .. Δu(s-2)] at the start of step s
+        self._du_cur = np.zeros(n)
+        self._yd_prev = np.zeros(n)  # y_d(s) = the previous y_ref_next
         self._inv_e = np.zeros(())
         self._th_unc = np.empty(n)
         self._th_qp = np.empty(n)
@@ -245,6 +288,7 @@ class FFDLMFACC:
         self.estimator.reset()
         np.copyto(self._y_prev, self._y_init)
         np.copyto(self._u_m1, self._u_init)
+        self._du_hist[:] = 0.0
         self._steps = 0
         self._status = QPStatus.SOLVED
         self._iters = 0
@@ -261,7 +305,9 @@ class FFDLMFACC:
         )
         self._fast_last = False
         rows = self._rows
-        if self._solver is None or self._box_hildreth:
+        if self.input_delay:
+            self._fast = None  # the fused hot path has no delay model: general path
+        elif self._solver is None or self._box_hildreth:
             self._fast = make_box_step(self, _clip)
         elif rows is not None:
             rows_step = make_rows_step(self, _clip)
@@ -351,10 +397,13 @@ class FFDLMFACC:
             maybe_empty = True
         dy = self._dy
         np.subtract(yv, self._y_prev, out=dy)
-        est.update_in_place()
-        np.subtract(yd, yv, out=self._r)
         e = self._e
-        self._z.dot(self._a, out=e)  # e*(s) = y_d(s+1) - y(s) - ψ̂1 Δy(s)
+        if self.input_delay:
+            yd = self._delayed_update(yv, yd, dy)
+        else:
+            est.update_in_place()
+            np.subtract(yd, yv, out=self._r)
+            self._z.dot(self._a, out=e)  # e*(s) = y_d(s+1) - y(s) - ψ̂1 Δy(s)
         th_unc = self._th_unc
         self._neg_psi2_t.dot(e, out=th_unc)  # -ψ̂2ᵀ e*
         np.multiply(th_unc, self._neg_rho_gamma, out=th_unc)
@@ -372,6 +421,41 @@ class FFDLMFACC:
         self._maybe_empty = self._had_empty
         self._steps += 1
         return u
+
+    def _delayed_update(self, yv: FloatArray, yd: FloatArray, dy: FloatArray) -> FloatArray:
+        """Estimator and e*(s) with the input delay d (see ``input_delay``).
+
+        On entry ``du_prev`` holds Δu(s-1) (applied) and ``_du_hist`` the d older
+        increments [Δu(s-1-d) .. Δu(s-2)]. The estimator is fed Δu(s-1-d); afterwards
+        ``_du_hist`` holds the in-flight increments [Δu(s-d) .. Δu(s-1)], ``du_prev``
+        Δu(s-1) again, and ``_e`` the delay-compensated e*(s). Returns the target
+        y_d(s+1+d) (for the envelope's prediction rows).
+        """
+        est = self.estimator
+        du_prev = self._du_prev
+        hist = self._du_hist
+        cur = self._du_cur
+        np.copyto(cur, du_prev)
+        np.copyto(du_prev, hist[0])  # the increment that produced Δy(s)
+        est.update_in_place()
+        hist[:-1] = hist[1:]
+        hist[-1] = cur
+        np.copyto(du_prev, cur)
+        # predict through the in-flight increments: Δŷ(k+1) = ψ̂1 Δŷ(k) + ψ̂2 Δu(k-d)
+        neg1, neg2 = est.neg_psi1_t, est.neg_psi2_t  # -ψ̂1ᵀ, -ψ̂2ᵀ: x·(-ψ̂ᵀ) = -ψ̂x
+        y_hat = yv.copy()
+        dy_hat = dy.copy()
+        for k in range(self.input_delay):
+            dy_hat = -(dy_hat.dot(neg1) + hist[k].dot(neg2))
+            y_hat += dy_hat
+        # y_d(s+1+d) extrapolated linearly from y_d(s) and y_d(s+1)
+        yd_prev = self._yd_prev if self._steps > 0 else yd
+        target = yd + self.input_delay * (yd - yd_prev)
+        np.copyto(self._yd_prev, yd)
+        np.subtract(target, y_hat, out=self._r)
+        # e* = y_d(s+1+d) - ŷ(s+d) - ψ̂1 Δŷ(s+d)
+        np.add(self._r, dy_hat.dot(neg1), out=self._e)
+        return target
 
     def _general_step(
         self, e_scale: float, yd: FloatArray, e: FloatArray, q: FloatArray | None

@@ -33,6 +33,18 @@ def nominal_model(cfg: Config) -> RobotModel:
     return exact.perturbed(asmc.model_error, np.random.default_rng(asmc.model_seed))
 
 
+def mfacc_input_delay(cfg: Config) -> int:
+    """Samples of transport delay FFDL-MFACC compensates (``delay_compensation``).
+
+    Drives that apply a command at the next SYNC (``drives.apply_at = "sync"``, the
+    CANopen default) act on it one sample later than the paper's data model assumes.
+    """
+    mode = cfg.controller.mfacc.delay_compensation
+    if mode == "auto":
+        return 1 if cfg.drives.apply_at == "sync" else 0
+    return 1 if mode == "on" else 0
+
+
 def build_controller(cfg: Config, name: str | None = None) -> Controller:
     """The controller ``name`` (default: the configured one) with its configured gains."""
     name = name or cfg.controller.name
@@ -64,6 +76,8 @@ def build_controller(cfg: Config, name: str | None = None) -> Controller:
             "qp": c.qp,
             "hildreth_iter_max": m.hildreth_iter_max,
             "hildreth_eps0": m.hildreth_eps0,
+            "input_delay": mfacc_input_delay(cfg),
+            "dead_zone": m.dead_zone_rad_s,
         }
         return make_controller(name, n, params, limits=limits, envelope=envelope)
     if name == "mfac":

@@ -1,0 +1,54 @@
+"""A whole HIL session over kernel SocketCAN, recorded by can-utils' candump."""
+
+from __future__ import annotations
+
+import importlib.resources
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from socketcan_support import Candump
+
+pytestmark = pytest.mark.socketcan
+
+
+def test_session_over_socketcan_is_decoded_by_cantools(
+    socketcan_channel: str, candump: Candump, tmp_path: Path
+) -> None:
+    summary = tmp_path / "summary.json"
+    env = {
+        **os.environ,
+        # a short session: the VM runs Python far slower than a host
+        "EXOHIL_SESSION__RAMP_DOWN_S": "0.05",
+        "EXOHIL_SESSION__STATUS_TIMEOUT_S": "5",
+        "EXOHIL_SESSION__HEARTBEAT_TIMEOUT_S": "60",
+    }
+    run = subprocess.run(
+        [
+            sys.executable, "-m", "exo_hil", "run",
+            "--bus", socketcan_channel, "--interface", "socketcan",
+            "--duration", "0.2", "--log", str(tmp_path / "s.mcap"),
+            "--summary-json", str(summary),
+        ],
+        capture_output=True, text=True, timeout=900, env=env, check=False,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stdout + run.stderr
+    result = json.loads(summary.read_text())
+    assert result["run_cycles"] == 200 and result["limit_violations"] == 0
+    frames = result["frames_sent"] + result["frames_received"]
+    lines = candump.stop(expect=frames, timeout_s=120)
+    log = tmp_path / "bus.log"
+    log.write_text("".join(f"{line}\n" for line in lines))
+    dbc = importlib.resources.files("dbc").joinpath("exo.dbc")
+    with log.open() as stdin:
+        out = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)],
+            stdin=stdin, capture_output=True, text=True, timeout=600, check=True,
+        ).stdout.splitlines()  # fmt: skip
+    assert len(out) == len(lines) >= frames
+    assert not [line for line in out if "Unknown" in line or "rror" in line]
+    names = {line.partition(" :: ")[2].partition("(")[0] for line in out}
+    assert {"Sync", "TorqueCommand", "DriveStatus_N1", "DriveStatus_N5"} <= names
