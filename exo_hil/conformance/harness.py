@@ -1,0 +1,355 @@
+"""The test master: paced SYNCs, commands, parameters and raw frames on one bus.
+
+It reuses :class:`~exo_hil.runtime.master.DriveMaster` for the protocol and adds
+what a conformance suite needs: its own pacing (SYNC every period, so lockstep and
+realtime drives both work), a cycle index and a wall-clock stamp for every SYNC
+(drive time is ``cycles · T`` on lockstep drives), parameter writes, raw frame
+injection, a record of every heartbeat and emergency, and a monitor that audits
+every status frame of the run against the torque and slew limits in force.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+
+from exo_hil.can.codec import Codec
+from exo_hil.can.messages import (
+    ControlWord,
+    DriveState,
+    DriveStatus,
+    Emergency,
+    Heartbeat,
+    Param,
+    ParamRequest,
+    ParamResponse,
+    ParamStatus,
+    StopReason,
+)
+from exo_hil.errors import FrameError
+from exo_hil.runtime.master import DriveMaster
+
+__all__ = ["Harness", "LimitMonitor", "Violation"]
+
+log = logging.getLogger(__name__)
+
+_HEARTBEAT_BASE = 0x700
+_EMCY_BASE = 0x080
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One status frame above a limit."""
+
+    cycle: int
+    node: int
+    what: str  #: "torque" or "slew"
+    value: float
+    limit: float
+
+
+@dataclass
+class LimitMonitor:
+    """Audits every status: |u| <= torque limit, |Δu| <= slew steps allowed since the last.
+
+    ``tol_nm`` absorbs the status frame's quantization (half its torque LSB).
+    """
+
+    step_nm: dict[int, float]
+    limit_nm: dict[int, float]
+    tol_nm: float
+    statuses: int = 0
+    worst_ratio_u: float = 0.0
+    worst_ratio_du: float = 0.0
+    max_abs_u: dict[int, float] = field(default_factory=dict)
+    max_abs_du: dict[int, float] = field(default_factory=dict)
+    max_abs_v: dict[int, float] = field(default_factory=dict)
+    violations: list[Violation] = field(default_factory=list)
+    _last: dict[int, tuple[int, float]] = field(default_factory=dict)
+
+    def observe(self, cycle: int, statuses: Sequence[DriveStatus], steps: int) -> None:
+        """Check one cycle's statuses; ``steps`` = slew steps the drive may take since the last."""
+        for st in statuses:
+            node, u = st.node, st.torque_nm
+            self.statuses += 1
+            lim = self.limit_nm.get(node, math.inf)
+            au = abs(u)
+            self.max_abs_v[node] = max(self.max_abs_v.get(node, 0.0), abs(st.velocity_rad_s))
+            self.max_abs_u[node] = max(self.max_abs_u.get(node, 0.0), au)
+            if lim > 0:
+                self.worst_ratio_u = max(self.worst_ratio_u, au / lim)
+            if au > lim + self.tol_nm:
+                self.violations.append(Violation(cycle, node, "torque", u, lim))
+            prev = self._last.get(node)
+            if prev is not None and prev[0] == cycle - 1:
+                du = abs(u - prev[1])
+                step = self.step_nm.get(node, math.inf)
+                self.max_abs_du[node] = max(self.max_abs_du.get(node, 0.0), du)
+                if step > 0:
+                    self.worst_ratio_du = max(self.worst_ratio_du, du / (steps * step))
+                if du > steps * step + 2 * self.tol_nm:
+                    self.violations.append(Violation(cycle, node, "slew", du, steps * step))
+            self._last[node] = (cycle, u)
+
+    def forget(self) -> None:
+        """Start the slew audit afresh (after a pause in the SYNCs)."""
+        self._last.clear()
+
+
+class _Tap(can.Listener):
+    """Sees every frame the master sends or receives; keeps heartbeats and emergencies."""
+
+    def __init__(self, codec: Codec, harness: Harness) -> None:
+        self.codec = codec
+        self.harness = harness
+        self.heartbeats: list[tuple[int, float, Heartbeat]] = []
+        self.emergencies: list[tuple[int, float, Emergency]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not msg.is_rx:
+            return
+        base = msg.arbitration_id & 0x780
+        if base not in (_HEARTBEAT_BASE, _EMCY_BASE) or not msg.arbitration_id & 0x7F:
+            return
+        try:
+            decoded = self.codec.decode(msg)
+        except FrameError:
+            return
+        stamp = (self.harness.cycle, time.monotonic())
+        if isinstance(decoded, Heartbeat):
+            self.heartbeats.append((*stamp, decoded))
+        elif isinstance(decoded, Emergency):
+            self.emergencies.append((*stamp, decoded))
+
+
+class Harness:
+    """Test master for the drives ``nodes`` on ``bus``.
+
+    Parameters
+    ----------
+    bus, codec, nodes
+        The bus, the shared codec of its DBC, the drives under test.
+    period_s
+        SYNC period T (the configured control period).
+    drive_clock
+        ``"lockstep"``: the drives' time is exactly ``cycles · T`` (timing checks are
+        exact); ``"realtime"``: wall-clock drives (hardware), measured with margins.
+    pace
+        Send SYNCs at the period (default); False sends them as fast as the drives
+        answer (lockstep drives only).
+    service
+        In-process mode: lets a virtual exoskeleton in the same thread run.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        nodes: Sequence[int],
+        *,
+        period_s: float,
+        drive_clock: str = "lockstep",
+        pace: bool = True,
+        service: Callable[[], object] | None = None,
+        status_timeout_s: float = 1.0,
+        realtime_margin_s: float = 0.010,
+    ) -> None:
+        self.codec = codec
+        self.nodes = tuple(nodes)
+        self.period_s = period_s
+        self.drive_clock = drive_clock
+        self.pace = pace
+        self.service = service
+        self.status_timeout_s = status_timeout_s
+        self.realtime_margin_s = realtime_margin_s
+        self.cycle = 0
+        self.sync_wall: list[float] = []
+        self.tap = _Tap(codec, self)
+        self.master = DriveMaster(bus, codec, self.nodes, listener=self.tap, service=service)
+        self._param_ctr = 0
+        self._next_s = 0.0
+        self.last: list[DriveStatus] = []
+        status_lsb = _status_torque_lsb(codec, self.nodes[0])
+        self.monitor = LimitMonitor({}, {}, tol_nm=status_lsb / 2 + 1e-9)
+        self._last_sync_s = 0.0
+
+    @property
+    def realtime(self) -> bool:
+        """True for wall-clock drives (timing measured with margins)."""
+        return self.drive_clock == "realtime"
+
+    # ------------------------------------------------------------------ cycles
+    def _wait_slot(self) -> None:
+        now = time.monotonic()
+        if not self.pace:
+            return
+        if self._next_s == 0.0 or now - self._next_s > 5 * self.period_s:
+            self._next_s = now  # first cycle, or far behind: do not burst to catch up
+        while True:
+            remaining = self._next_s - time.monotonic()
+            if remaining <= 0:
+                break
+            if self.service is not None:
+                self.service()
+            time.sleep(min(remaining, 0.0005))
+        self._next_s += self.period_s
+
+    def step(
+        self,
+        torques: float | Sequence[float] | None,
+        control: ControlWord | Sequence[ControlWord] | None,
+    ) -> list[DriveStatus]:
+        """One cycle: the command (unless ``control`` is None), then SYNC; the statuses."""
+        self._wait_slot()
+        m = self.master
+        wall = time.monotonic()
+        if control is None:
+            m.send_sync()
+        else:
+            tau = (
+                [float(torques or 0.0)] * len(self.nodes)
+                if not isinstance(torques, Sequence)
+                else [float(t) for t in torques]
+            )
+            m.send_torques(tau, control, then_sync=True)
+        self.sync_wall.append(wall)
+        self.cycle += 1
+        statuses = m.collect_statuses(self.status_timeout_s)
+        steps = 1
+        if self.realtime:
+            # a wall-clock drive ramps on every physics tick between two SYNCs; its ticks
+            # are not ours: allow the scheduling margin on top of the gap we measured
+            gap = wall - self._last_sync_s + self.realtime_margin_s
+            steps = math.floor(gap / self.period_s) + 2
+        self._last_sync_s = wall
+        self.monitor.observe(self.cycle, statuses, steps)
+        self.last = statuses
+        return statuses
+
+    def run(
+        self,
+        cycles: int,
+        torques: float | Sequence[float] | None,
+        control: ControlWord | Sequence[ControlWord] | None,
+    ) -> list[list[DriveStatus]]:
+        """``cycles`` identical steps; every cycle's statuses."""
+        return [self.step(torques, control) for _ in range(cycles)]
+
+    def drive_time_s(self, since_cycle: int, until_cycle: int) -> float:
+        """Time between two cycles: drive time (lockstep) or SYNC wall time (realtime)."""
+        if not self.realtime:
+            return (until_cycle - since_cycle) * self.period_s
+        return self.sync_wall[until_cycle - 1] - self.sync_wall[since_cycle - 1]
+
+    def elapsed_since(self, wall_s: float, until_cycle: int) -> float:
+        """Wall time from ``wall_s`` to the SYNC of ``until_cycle`` (realtime measurements)."""
+        return self.sync_wall[until_cycle - 1] - wall_s
+
+    # ------------------------------------------------------------------ frames
+    def inject(self, frames: Sequence[can.Message]) -> None:
+        """Put raw frames on the bus (in order) as the master."""
+        for f in frames:
+            self.master.bus.send(f)
+        if self.service is not None:
+            self.service()
+
+    def estop(self) -> float:
+        """Broadcast the e-stop; the wall time it was sent."""
+        wall = time.monotonic()
+        self.master.send_estop(StopReason.TEST)
+        return wall
+
+    @property
+    def next_command_counter(self) -> int:
+        """The alive counter the master's next torque command will carry."""
+        return (self.master.last_command_counter + 1) % self.codec.counter_modulus
+
+    def command_frames(
+        self, torques: Sequence[float], control: ControlWord, counter: int
+    ) -> list[can.Message]:
+        """Valid torque command frame(s) for the nodes under test (not sent)."""
+        from exo_hil.can.messages import TorqueCommand, TorqueSetpoint
+
+        sps = tuple(
+            TorqueSetpoint(n, float(t), control) for n, t in zip(self.nodes, torques, strict=True)
+        )
+        return self.codec.encode(TorqueCommand(counter=counter, setpoints=sps))
+
+    # -------------------------------------------------------------- parameters
+    def param_request(
+        self, node: int, param: Param, write: bool = False, value: float = 0.0
+    ) -> can.Message:
+        """A valid ParamRequest frame with the harness's next parameter counter (not sent)."""
+        ctr = self._param_ctr
+        self._param_ctr = (ctr + 1) % self.codec.counter_modulus
+        frames = self.codec.encode(ParamRequest(node, param, write, float(value), ctr))
+        return frames[0]
+
+    def _exchange(
+        self, node: int, param: Param, write: bool, value: float, timeout_s: float
+    ) -> ParamResponse | None:
+        key = (node, param)
+        m = self.master
+        m.param_responses.pop(key, None)
+        self.inject([self.param_request(node, param, write, value)])
+        deadline = time.monotonic() + timeout_s
+        while key not in m.param_responses and time.monotonic() < deadline:
+            if self.service is not None:
+                self.service()
+                m.poll(0.0)
+            else:
+                m.poll(0.002)
+        return m.param_responses.get(key)
+
+    def read(self, node: int, param: Param, timeout_s: float = 1.0) -> float | None:
+        """A parameter's value; None when the drive does not know it or does not answer."""
+        resp = self._exchange(node, param, False, 0.0, timeout_s)
+        if resp is None or resp.status is not ParamStatus.OK:
+            return None
+        return resp.value
+
+    def write(self, node: int, param: Param, value: float, timeout_s: float = 1.0) -> bool:
+        """Write a parameter (drives accept writes only when DISABLED at zero torque)."""
+        resp = self._exchange(node, param, True, value, timeout_s)
+        return resp is not None and resp.status is ParamStatus.OK
+
+    def param_answered(self, node: int, param: Param, timeout_s: float) -> bool:
+        """True if ``node`` answers ``param`` within ``timeout_s`` (response already keyed)."""
+        m = self.master
+        deadline = time.monotonic() + timeout_s
+        while (node, param) not in m.param_responses and time.monotonic() < deadline:
+            if self.service is not None:
+                self.service()
+                m.poll(0.0)
+            else:
+                m.poll(0.002)
+        return (node, param) in m.param_responses
+
+    # ---------------------------------------------------------------- recovery
+    def recover(self, max_cycles: int = 300) -> list[int]:
+        """Bring every drive to DISABLED at zero torque (resetting faults); nodes that won't."""
+        zero_for = 0
+        for _ in range(max_cycles):
+            words = [
+                ControlWord.FAULT_RESET if s.state is DriveState.FAULT else ControlWord.DISABLE
+                for s in (self.last or [])
+            ] or [ControlWord.DISABLE] * len(self.nodes)
+            statuses = self.step(0.0, words)
+            ok = all(s.state is DriveState.DISABLED and s.torque_nm == 0.0 for s in statuses)
+            zero_for = zero_for + 1 if ok else 0
+            if zero_for >= 3:  # the slew base is zero too: parameter writes are accepted
+                return []
+        return [s.node for s in self.last if s.state is not DriveState.DISABLED or s.torque_nm]
+
+
+def _status_torque_lsb(codec: Codec, node: int) -> float:
+    try:
+        msg = codec.database.get_message_by_frame_id(codec.frame_id(DriveStatus, node))
+        return float(msg.get_signal_by_name("Torque").scale)
+    except Exception:  # a DBC without the signal: no quantization allowance
+        return 0.0
