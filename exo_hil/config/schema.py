@@ -196,6 +196,7 @@ class SessionConfig:
     status_timeout_s: float = setting(
         0.25, "longest wait for the statuses of one cycle (a dead or silent drive)", gt=0
     )
+    param_timeout_s: float = setting(0.5, "longest wait for a parameter read-back", gt=0)
     e2e_error_burst: int = setting(10, "E2E errors in a row that stop the session", ge=1)
     start_move_s: float = setting(1.0, "time to move to the start pose", ge=0)
     ramp_down_s: float = setting(0.6, "time to ramp the torque down at the end", ge=0)

@@ -319,7 +319,8 @@ class Session:
     def _verify_settings(self) -> None:
         cfg = self.cfg
         for i, node in enumerate(cfg.robot.node_ids):
-            values = {p.name: self.master.read_param(node, p) for p in READBACK}
+            timeout = cfg.session.param_timeout_s
+            values = {p.name: self.master.read_param(node, p, timeout) for p in READBACK}
             self.result.drive_settings[node] = values
             joint = cfg.robot.joints[i]
             limit = max(abs(cfg.limits.torque_min_nm[i]), cfg.limits.torque_max_nm[i])
@@ -570,8 +571,14 @@ class Session:
         rejects: list[int] = []
         try:
             for node in self.cfg.robot.node_ids:
-                clamps.append(int(self.master.read_param(node, clamp_param, timeout_s=0.3)))
-                rejects.append(int(self.master.read_param(node, reject_param, timeout_s=0.3)))
+                clamps.append(
+                    int(self.master.read_param(node, clamp_param, self.cfg.session.param_timeout_s))
+                )
+                rejects.append(
+                    int(
+                        self.master.read_param(node, reject_param, self.cfg.session.param_timeout_s)
+                    )
+                )
         except ExoHilError as err:
             self.event("warning", f"drive counters not read back: {err}")
             return
