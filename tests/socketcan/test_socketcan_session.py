@@ -25,6 +25,7 @@ def test_session_over_socketcan_is_decoded_by_cantools(
         "EXOHIL_SESSION__RAMP_DOWN_S": "0.05",
         "EXOHIL_SESSION__STATUS_TIMEOUT_S": "5",
         "EXOHIL_SESSION__HEARTBEAT_TIMEOUT_S": "60",
+        "EXOHIL_SESSION__PARAM_TIMEOUT_S": "10",
     }
     run = subprocess.run(
         [
@@ -52,3 +53,27 @@ def test_session_over_socketcan_is_decoded_by_cantools(
     assert not [line for line in out if "Unknown" in line or "rror" in line]
     names = {line.partition(" :: ")[2].partition("(")[0] for line in out}
     assert {"Sync", "TorqueCommand", "DriveStatus_N1", "DriveStatus_N5"} <= names
+
+
+def test_conformance_passes_over_socketcan(socketcan_channel: str, tmp_path: Path) -> None:
+    env = {**os.environ, "EXOHIL_SESSION__PARAM_TIMEOUT_S": "10"}
+    firmware = subprocess.Popen(
+        [sys.executable, "-m", "exo_hil", "firmware", "--bus", socketcan_channel,
+         "--interface", "socketcan"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env=env, start_new_session=True,
+    )  # fmt: skip
+    junit = tmp_path / "conformance.xml"
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "exo_hil", "conformance", "--bus", socketcan_channel,
+             "--interface", "socketcan", "--junit", str(junit),
+             "--clock", "lockstep", "--no-pace", "--i-understand-this-moves-hardware"],
+            capture_output=True, text=True, timeout=900, env=env, check=False,
+        )  # fmt: skip
+    finally:
+        firmware.terminate()
+        firmware.wait(30)
+    assert run.returncode == 0, run.stdout + run.stderr
+    text = junit.read_text()
+    assert "TRQ-AMP-01" in text and "WDG-01" in text and "<failure" not in text
