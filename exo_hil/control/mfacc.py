@@ -560,6 +560,20 @@ class FFDLMFACC:
                 return
             rows.slack_weights(self._neg_psi2_t, self._p_slack)
             self._P[self._slack_diag] = self._p_slack
+        elif self._box_hildreth:
+            # Hildreth's Algorithm 1 on the box problem ends exactly at the clip
+            # (qp.hildreth_box_sweeps proves it): take the clip, report its sweeps
+            th = self._th
+            np.maximum(self._th_unc, lb, out=th)
+            np.minimum(th, ub, out=th)
+            np.copyto(self._th_qp, th)
+            self._iters, self._status = hildreth_box_sweeps(
+                self._th_unc, th, *self._hildreth_settings
+            )
+            self._backend_used = self._solver.name
+            self._x_clip[:n] = th
+            self._viol_src = (self._x_clip, lb, ub, self._g_box, self._h_box, False)
+            return
         else:
             G, hv = self._g_box, self._h_box
         res = self._solver.solve(self._P, qv, G, hv, x_lb=self._xlb, x_ub=self._xub)

@@ -67,4 +67,5 @@ class Controller(Protocol):
 
 def info_value(arr: FloatArray) -> list[float]:
     """Flatten an array into a JSON-able list of floats (row-major)."""
-    return [float(v) for v in np.ravel(arr)]
+    values: list[float] = np.ravel(np.asarray(arr, dtype=np.float64)).tolist()
+    return values
