@@ -1,0 +1,121 @@
+"""Running the reproduction's sessions: one full HIL session per run, in a process pool.
+
+Each run is :func:`~exo_hil.runtime.runner.run_session` with ``sim="inprocess"`` (the
+in-process loopback bus: drives and plant in the same process, deterministic
+lockstep) writing its MCAP log; the log is then analysed with
+:func:`~exo_hil.report.analysis.analyze`, so every number of the report comes from
+the recorded frames and records, not from the controller's own bookkeeping.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import logging
+import multiprocessing
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from exo_hil.config import load_config
+from exo_hil.config.schema import Config
+from exo_hil.report.analysis import Analysis, analyze
+from exo_hil.report.logfile import read_log
+from exo_hil.reproduce.metrics import SetpointAudit, setpoint_audit
+from exo_hil.reproduce.plan import RunSpec
+from exo_hil.runtime.session import SessionResult
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunOutcome:
+    """A finished run: its spec, the session's result and the analysis of its log."""
+
+    spec: RunSpec
+    config: Config
+    result: SessionResult
+    analysis: Analysis
+    setpoints: SetpointAudit
+    wall_s: float  #: session and analysis
+    log_path: Path
+
+
+def spec_config(spec: RunSpec) -> Config:
+    """The resolved configuration of ``spec`` (environment variables are ignored:
+    the reproduction is the shipped configs plus the spec's overrides, nothing else)."""
+    return load_config(spec.config, overrides=dict(spec.overrides), environ={})
+
+
+def _spec_json(spec: RunSpec) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads(json.dumps(dataclasses.asdict(spec)))  # tuples -> lists
+    return data
+
+
+def _reusable(spec: RunSpec, path: Path, result_path: Path) -> SessionResult | None:
+    """The stored result of an earlier run of the very same spec, if there is one."""
+    if not (path.is_file() and result_path.is_file()):
+        return None
+    try:
+        stored = json.loads(result_path.read_text(encoding="utf-8"))
+        if stored.get("spec") != _spec_json(spec):
+            return None
+        return SessionResult(**stored["result"])
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+
+
+def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
+    """Run the session of ``spec`` into ``log_dir/<key>.mcap`` and analyse its log.
+
+    The session's result goes next to the log (``<key>.result.json``); with ``reuse``,
+    a log and result of the same spec already there are analysed instead of rerun.
+    """
+    from exo_hil.runtime.runner import RunOptions, run_session
+
+    start = time.perf_counter()
+    cfg = spec_config(spec)
+    path = log_dir / f"{spec.key}.mcap"
+    result_path = log_dir / f"{spec.key}.result.json"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    result = _reusable(spec, path, result_path) if reuse else None
+    if result is None:
+        result = run_session(cfg, RunOptions(log_path=path, sim="inprocess"))
+        stored = {"spec": _spec_json(spec), "result": dataclasses.asdict(result)}
+        result_path.write_text(json.dumps(stored, indent=1), encoding="utf-8")
+    session_log = read_log(path)
+    analysis = analyze(session_log)
+    setpoints = setpoint_audit(session_log)
+    return RunOutcome(spec, cfg, result, analysis, setpoints, time.perf_counter() - start, path)
+
+
+def run_all(
+    specs: Sequence[RunSpec],
+    log_dir: Path,
+    *,
+    jobs: int = 2,
+    reuse: bool = False,
+    on_done: Callable[[RunOutcome], None] | None = None,
+) -> list[RunOutcome]:
+    """Run every spec (``jobs`` processes; 1: in this process); results in spec order."""
+    outcomes: dict[str, RunOutcome] = {}
+    if jobs <= 1:
+        for spec in specs:
+            out = run_one(spec, log_dir, reuse)
+            outcomes[spec.key] = out
+            if on_done is not None:
+                on_done(out)
+    else:
+        # spawn: workers start clean (no inherited bus, PyBullet client or threads)
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+            futures = {pool.submit(run_one, spec, log_dir, reuse): spec for spec in specs}
+            for fut in concurrent.futures.as_completed(futures):
+                out = fut.result()
+                outcomes[out.spec.key] = out
+                if on_done is not None:
+                    on_done(out)
+    return [outcomes[s.key] for s in specs]

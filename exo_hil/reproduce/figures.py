@@ -1,0 +1,164 @@
+"""Figures of the reproduction, in the style of the paper's Figures 2–6.
+
+- :func:`paper_figure`: one run as the paper shows it: panels (a)… the desired and
+  measured velocity of each joint, then the control inputs u and Δu of every joint
+  with their limits (the paper's panel (d), or (f) for 5-DOF);
+- :func:`rms_figure`: RMS of the velocity error per joint and controller, with the
+  paper's Table 2 values where it has them;
+- overlays of several runs come from :func:`exo_hil.report.plots.plot_all`
+  (composed, relabelled with :func:`relabel`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exo_hil.report.analysis import Analysis
+
+_COLOURS = (
+    "tab:blue",
+    "tab:red",
+    "tab:green",
+    "tab:purple",
+    "tab:orange",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+)
+_DPI = 110
+_RMS_WINDOW_S = 0.05
+
+
+def _rolling_rms(x: np.ndarray, window: int) -> np.ndarray:
+    """RMS of ``x`` over the last ``window`` samples (fewer at the start)."""
+    c = np.concatenate(([0.0], np.cumsum(x * x)))
+    idx = np.arange(1, len(x) + 1)
+    lo = np.maximum(idx - window, 0)
+    return np.sqrt((c[idx] - c[lo]) / (idx - lo))
+
+
+def _limits(ax: Any, limit: float, peak: float) -> None:
+    for sign in (1, -1):
+        ax.axhline(sign * limit, color="k", ls=":", lw=1.0)
+    span = max(peak, limit) * 1.15
+    ax.set_ylim(-span, span)
+    ax.grid(alpha=0.3)
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def relabel(a: Analysis, label: str) -> Analysis:
+    """A shallow copy of ``a`` whose legend label (``controller``) is ``label``."""
+    return dataclasses.replace(a, controller=label)
+
+
+def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
+    """Velocity tracking per joint, then u and Δu of all joints with their limits."""
+    s = a.series
+    if s is None or not len(s.t_s):
+        return None
+    plt = _pyplot()
+    n = len(a.joints)
+    fig, axes = plt.subplots(n + 2, 1, figsize=(9, 1.7 * (n + 2) + 1.0), sharex=True, squeeze=False)
+    axes = [row[0] for row in axes]
+    fig.suptitle(title, fontsize=11)
+    letters = "abcdefgh"
+    for i in range(n):
+        ax = axes[i]
+        ax.plot(s.t_s, s.dq_ref[:, i], "k--", lw=1.2, label=f"$y_{{d,{i + 1}}}$ desired")
+        ax.plot(s.t_s, s.dq[:, i], color="tab:blue", lw=0.9, label=f"$y_{i + 1}$ measured")
+        ax.set_ylabel(f"({letters[i]}) {a.joints[i]}\nrad/s", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+    du = np.diff(s.u_cmd, axis=0)
+    # (d) u per joint with the amplitude limits
+    ax = axes[n]
+    limit = a.audit[0].u_limit
+    for i in range(n):
+        ax.plot(
+            s.t_s, s.u_cmd[:, i], color=_COLOURS[i % len(_COLOURS)], lw=0.8, label=f"$u_{i + 1}$"
+        )
+    _limits(ax, limit, float(np.max(np.abs(s.u_cmd))) if s.u_cmd.size else 0.0)
+    ax.set_ylabel(f"({letters[n]}) u\nN·m", fontsize=8)
+    ax.legend(loc="upper right", fontsize=7, ncol=n)
+    # (e) Δu: raw (light) and its RMS over a sliding window (bold): when the QP's box
+    # binds every sample, Δu alternates between ±Δu_max and the raw trace is a solid band
+    ax = axes[n + 1]
+    limit = a.audit[0].du_limit
+    t = s.t_s[1:]
+    window = max(1, round(_RMS_WINDOW_S / max(float(np.median(np.diff(s.t_s))), 1e-9)))
+    for i in range(n):
+        colour = _COLOURS[i % len(_COLOURS)]
+        ax.plot(t, du[:, i], color=colour, lw=0.4, alpha=0.25, rasterized=True)
+        ax.plot(t, _rolling_rms(du[:, i], window), color=colour, lw=1.4, label=f"$Δu_{i + 1}$ RMS")
+    _limits(ax, limit, float(np.max(np.abs(du))) if du.size else 0.0)
+    ax.set_ylabel(f"({letters[n + 1]}) Δu\nN·m/sample", fontsize=8)
+    ax.legend(
+        loc="upper right",
+        fontsize=7,
+        ncol=n,
+        title=f"light: Δu; bold: RMS over {_RMS_WINDOW_S * 1e3:.0f} ms",
+        title_fontsize=7,
+    )
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def rms_figure(
+    joints: Sequence[str],
+    ours: Mapping[str, Sequence[float]],
+    paper: Mapping[str, Sequence[float]],
+    title: str,
+    path: Path,
+) -> Path:
+    """Grouped bars: RMS of the velocity error per joint, ours (solid) and the paper's
+    (hatched), on a log scale (the runs span several decades)."""
+    plt = _pyplot()
+    bars = [(f"{name} (ours)", vals, False) for name, vals in ours.items()]
+    bars += [(f"{name} (paper)", vals, True) for name, vals in paper.items()]
+    n = len(joints)
+    width = 0.8 / max(len(bars), 1)
+    fig, ax = plt.subplots(figsize=(9, 4.8))
+    x = np.arange(n)
+    colours = {name.split(" ")[0]: _COLOURS[k % len(_COLOURS)] for k, name in enumerate(ours)}
+    for k, (label, vals, hatched) in enumerate(bars):
+        colour = colours.get(label.split(" ")[0], "tab:gray")
+        values = [v if np.isfinite(v) and v > 0 else np.nan for v in vals[:n]]
+        ax.bar(
+            x + (k - (len(bars) - 1) / 2) * width,
+            values,
+            width,
+            label=label,
+            color="white" if hatched else colour,
+            edgecolor=colour,
+            hatch="//" if hatched else None,
+        )
+    ax.set_xticks(x, list(joints), fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("RMS velocity error (rad/s)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, axis="y", which="both")
+    # below the axes: inside, it would hide the bars of the last joint
+    ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.08), frameon=False)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path

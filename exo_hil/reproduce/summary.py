@@ -1,0 +1,548 @@
+"""``report.json`` and ``report.md`` of a reproduction.
+
+Tables:
+
+- Table 2 (every example, every drive variant): RMS of the velocity error per joint for
+  every controller, with the paper's value next to ours where the paper gives one;
+- limits: max |u| and |Δu| per joint of every run, from the recorded command frames,
+  against the limits, with the violation count, the drive clamps and how often the
+  actuator box binds;
+- ideal vs realistic drives, envelope on vs off, Hildreth vs PIQP;
+- the payload bound of Example 2 (:class:`~exo_hil.reproduce.metrics.PayloadBound`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from exo_hil.reproduce import metrics
+from exo_hil.reproduce.execute import RunOutcome
+from exo_hil.reproduce.paper import EXAMPLES, TABLE2
+from exo_hil.reproduce.plan import ABLATION_EXAMPLE, ABLATIONS
+
+
+def _f(v: float, digits: int = 4) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _finite(values: Sequence[float]) -> list[float | None]:
+    return [v if math.isfinite(v) else None for v in values]
+
+
+def run_record(out: RunOutcome) -> dict[str, Any]:
+    """The JSON record of one run."""
+    a, r, cfg = out.analysis, out.result, out.config
+    sat = metrics.saturation(a)
+    rec: dict[str, Any] = {
+        "key": out.spec.key,
+        "example": out.spec.example,
+        "controller": out.spec.controller,
+        "variant": out.spec.variant,
+        "overrides": {k: v for k, v in out.spec.overrides},
+        "completed": r.exit_code == 0,
+        "exit_code": r.exit_code,
+        "reason": r.reason,
+        "run_cycles": r.run_cycles,
+        "planned_cycles": round(cfg.timing.duration_s / cfg.timing.period_s),
+        "joints": a.joints,
+        "rms_velocity_error": _finite(a.rms_velocity_error),
+        "rms_position_error": _finite(a.rms_position_error),
+        "max_abs_velocity": _finite(metrics.max_velocity(a)),
+        "audit": [dataclasses.asdict(j) for j in a.audit],
+        "setpoint_audit": dataclasses.asdict(out.setpoints),
+        "violations": out.setpoints.violations,
+        "violations_any_slot": a.violations,
+        "stopped_by_safe_stop": any(out.setpoints.stop_slots),
+        "clamps_observed": r.clamps_observed,
+        "rate_binding_share": sat.rate,
+        "amplitude_binding_share": sat.amplitude,
+        "session_wall_s": r.wall_s,
+        "run_wall_s": r.run_wall_s,
+        "us_per_cycle": 1e6 * r.run_wall_s / r.run_cycles if r.run_cycles else None,
+        "wall_s": out.wall_s,
+        "log": str(out.log_path),
+    }
+    if cfg.patient.payload_nm:
+        t_p = cfg.patient.payload_start_s
+        rec["rms_velocity_error_before_payload"] = _finite(metrics.rms_window(a, 0.0, t_p))
+        rec["rms_velocity_error_after_payload"] = _finite(metrics.rms_window(a, t_p, math.inf))
+    return rec
+
+
+def _by_key(outcomes: Sequence[RunOutcome]) -> dict[str, RunOutcome]:
+    return {o.spec.key: o for o in outcomes}
+
+
+def table2(outcomes: Sequence[RunOutcome]) -> list[dict[str, Any]]:
+    """Per example, ideal and realistic drives: RMS per joint for every controller, ours
+    and the paper's (the other variants have tables of their own)."""
+    rows = []
+    order = {"ideal": 0, "realistic": 1}
+    seen = sorted(
+        {(o.spec.example, o.spec.variant) for o in outcomes if o.spec.variant in order},
+        key=lambda ev: (ev[0], order[ev[1]]),
+    )
+    for example, variant in seen:
+        runs = [o for o in outcomes if o.spec.example == example and o.spec.variant == variant]
+        entry: dict[str, Any] = {
+            "example": example,
+            "variant": variant,
+            "joints": runs[0].analysis.joints,
+            "controllers": {},
+        }
+        for o in runs:
+            name = o.spec.controller
+            paper = TABLE2.get(name) if example == 2 else None
+            ours = o.analysis.rms_velocity_error
+            entry["controllers"][name] = {
+                "ours": _finite(ours),
+                "paper": list(paper) if paper else None,
+                "ratio_to_paper": _finite([v / p for v, p in zip(ours, paper, strict=False)])
+                if paper
+                else None,
+                "completed": o.result.exit_code == 0,
+                "reason": o.result.reason,
+            }
+        rows.append(entry)
+    return rows
+
+
+def comparisons(outcomes: Sequence[RunOutcome]) -> dict[str, list[dict[str, Any]]]:
+    """Ideal vs realistic drives, envelope on vs off, Hildreth vs PIQP (per example)."""
+    by = _by_key(outcomes)
+    ideal, env, qp, robust = [], [], [], []
+    for example in sorted({o.spec.example for o in outcomes}):
+        for controller in EXAMPLES[example].controllers:
+            real = by.get(f"ex{example}-{controller}-realistic")
+            idl = by.get(f"ex{example}-{controller}-ideal")
+            if real and idl:
+                ideal.append(
+                    {
+                        "example": example,
+                        "controller": controller,
+                        "ideal": _finite(idl.analysis.rms_velocity_error),
+                        "realistic": _finite(real.analysis.rms_velocity_error),
+                        "ideal_completed": idl.result.exit_code == 0,
+                        "realistic_completed": real.result.exit_code == 0,
+                        "realistic_reason": real.result.reason,
+                    }
+                )
+        real = by.get(f"ex{example}-mfacc-realistic")
+        rob = by.get(f"ex{example}-mfacc-robust")
+        if real and rob:
+            m = rob.config.controller.mfacc
+            robust.append(
+                {
+                    "example": example,
+                    "paper_law": _finite(real.analysis.rms_velocity_error),
+                    "robust": _finite(rob.analysis.rms_velocity_error),
+                    "paper_law_completed": real.result.exit_code == 0,
+                    "robust_completed": rob.result.exit_code == 0,
+                    "robust_reason": rob.result.reason,
+                    "delay_compensation": m.delay_compensation,
+                    "dead_zone_rad_s": list(m.dead_zone_rad_s),
+                }
+            )
+        for drives, variant in (("realistic", "envelope"), ("ideal", "envelope-ideal")):
+            base = by.get(f"ex{example}-mfacc-{drives}")
+            on = by.get(f"ex{example}-mfacc-{variant}")
+            if not (base and on):
+                continue
+            env.append(
+                {
+                    "example": example,
+                    "drives": drives,
+                    "off": _finite(base.analysis.rms_velocity_error),
+                    "on": _finite(on.analysis.rms_velocity_error),
+                    "max_abs_velocity_off": _finite(metrics.max_velocity(base.analysis)),
+                    "max_abs_velocity_on": _finite(metrics.max_velocity(on.analysis)),
+                    "velocity_limit": list(on.config.envelope.velocity_max_rad_s),
+                    "off_completed": base.result.exit_code == 0,
+                    "on_completed": on.result.exit_code == 0,
+                    "on_reason": on.result.reason,
+                    "violations_on": on.analysis.violations,
+                }
+            )
+        base = by.get(f"ex{example}-mfacc-ideal")
+        piqp = by.get(f"ex{example}-mfacc-piqp")
+        if base and piqp:
+            qp.append(
+                {
+                    "example": example,
+                    "hildreth": _finite(base.analysis.rms_velocity_error),
+                    "piqp": _finite(piqp.analysis.rms_velocity_error),
+                    "max_command_difference_nm": _finite(
+                        metrics.command_difference(base.analysis, piqp.analysis)
+                    ),
+                    "first_difference_over_1mNm_s": metrics.first_divergence_s(
+                        base.analysis, piqp.analysis
+                    ),
+                    "samples_compared": min(base.result.run_cycles, piqp.result.run_cycles),
+                    "hildreth_completed": base.result.exit_code == 0,
+                    "piqp_completed": piqp.result.exit_code == 0,
+                }
+            )
+    ablation = []
+    rows = [
+        by.get(f"ex{ABLATION_EXAMPLE}-mfacc-{name}") for name in ("ideal", *ABLATIONS, "realistic")
+    ]
+    if any(o is not None and o.spec.variant in ABLATIONS for o in rows):
+        for o in rows:
+            if o is None:
+                continue
+            ablation.append(
+                {
+                    "example": ABLATION_EXAMPLE,
+                    "variant": o.spec.variant,
+                    "rms": _finite(o.analysis.rms_velocity_error),
+                    "completed": o.result.exit_code == 0,
+                    "reason": o.result.reason,
+                    "run_cycles": o.result.run_cycles,
+                }
+            )
+    return {
+        "ideal_vs_realistic": ideal,
+        "robust": robust,
+        "envelope": env,
+        "hildreth_vs_piqp": qp,
+        "ablation": ablation,
+    }
+
+
+def claims(outcomes: Sequence[RunOutcome]) -> dict[str, Any]:
+    """The checks of issue 8, evaluated on the measurements (never asserted blindly)."""
+    by = _by_key(outcomes)
+    out: dict[str, Any] = {
+        "violations_total": sum(o.setpoints.violations for o in outcomes),
+        "zero_violations": all(o.setpoints.violations == 0 for o in outcomes),
+        "violations_any_slot_total": sum(o.analysis.violations for o in outcomes),
+        "applied_max_abs_du": max(
+            (j.max_abs_applied_du for o in outcomes for j in o.analysis.audit), default=0.0
+        ),
+        "runs_completed": sum(o.result.exit_code == 0 for o in outcomes),
+        "runs": len(outcomes),
+    }
+    mfacc, asmc = by.get("ex2-mfacc-ideal"), by.get("ex2-asmc-ideal")
+    if mfacc and asmc:
+        m, a = mfacc.analysis.rms_velocity_error, asmc.analysis.rms_velocity_error
+        out["ex2_ideal_mfacc_at_or_below_paper"] = [
+            bool(v <= p) for v, p in zip(m, TABLE2["mfacc"], strict=False)
+        ]
+        out["ex2_ideal_asmc_over_mfacc"] = _finite([x / y for x, y in zip(a, m, strict=True)])
+        out["ex2_ideal_asmc_at_least_2x_mfacc"] = [
+            bool(x >= 2 * y) for x, y in zip(a, m, strict=True)
+        ]
+        out["paper_asmc_over_mfacc"] = [
+            x / y for x, y in zip(TABLE2["asmc"], TABLE2["mfacc"], strict=True)
+        ]
+    return out
+
+
+def build_report(
+    outcomes: Sequence[RunOutcome],
+    *,
+    wall_s: float,
+    jobs: int,
+    figures: Sequence[str],
+) -> dict[str, Any]:
+    """The whole ``report.json``."""
+    report: dict[str, Any] = {
+        "tool": "exo-hil reproduce",
+        "paper": "Pei et al., Actuators 2024, 13(10), 382",
+        "paper_table2": {k: list(v) for k, v in TABLE2.items()},
+        "wall_s": wall_s,
+        "jobs": jobs,
+        "cycles_total": sum(o.result.cycles for o in outcomes),
+        "checks": claims(outcomes),
+        "table2": table2(outcomes),
+        **comparisons(outcomes),
+        "runs": [run_record(o) for o in outcomes],
+        "figures": list(figures),
+    }
+    ex2 = [o for o in outcomes if o.spec.example == 2]
+    if ex2 and ex2[0].config.patient.payload_nm:
+        report["payload_bound"] = dataclasses.asdict(metrics.payload_bound(ex2[0].config))
+    return report
+
+
+# ----------------------------------------------------------------------------- markdown
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def _status(rec: dict[str, Any]) -> str:
+    if rec["completed"]:
+        return "completed"
+    t = rec["run_cycles"] / max(rec["planned_cycles"], 1) * 100
+    return f"**stopped at {t:.0f} %**: {rec['reason']}"
+
+
+def render_markdown(report: dict[str, Any]) -> str:
+    """``report.md`` from the ``report.json`` dict."""
+    lines = ["# Reproduction of Pei et al. (Actuators 2024, 13, 382) on the HIL stack", ""]
+    c = report["checks"]
+    lines += [
+        f"{c['runs']} HIL sessions ({c['runs_completed']} completed), "
+        f"{report['cycles_total']} cycles, {report['wall_s']:.1f} s wall time "
+        f"with {report['jobs']} worker(s).",
+        "",
+        f"**Limit violations in the recorded command frames: {c['violations_total']}** "
+        f"({'none' if c['zero_violations'] else 'FAIL'}; |u| ≤ U_max and |Δu| ≤ Δu_max "
+        "checked on every torque setpoint (ENABLE slot) of every TorqueCommand frame of "
+        "every run).",
+        "",
+        "`exo-hil report`'s audit, which also reads the torque field of safe-stop "
+        f"(QUICK_STOP) slots (ignored by the drives): {c['violations_any_slot_total']}. "
+        "Largest step between consecutive torques the drives report as applied (status "
+        f"frames): {c['applied_max_abs_du']:.4f} N·m.",
+        "",
+    ]
+    if "ex2_ideal_mfacc_at_or_below_paper" in c:
+        lines += [
+            "Example 2, ideal drives: FFDL-MFACC at or below the paper's RMS per joint: "
+            f"{c['ex2_ideal_mfacc_at_or_below_paper']}; ASMC/MFACC RMS ratio "
+            f"{[_f(v, 2) for v in c['ex2_ideal_asmc_over_mfacc']]} "
+            f"(paper {[_f(v, 2) for v in c['paper_asmc_over_mfacc']]}).",
+            "",
+        ]
+    lines += ["## Table 2: RMS of the velocity error (rad/s)", ""]
+    for entry in report["table2"]:
+        names = list(entry["controllers"])
+        header = ["joint"]
+        for name in names:
+            header.append(f"{name} (ours)")
+            if entry["controllers"][name]["paper"]:
+                header.append(f"{name} (paper)")
+        rows = []
+        for i, joint in enumerate(entry["joints"]):
+            row = [joint]
+            for name in names:
+                cell = entry["controllers"][name]
+                row.append(_f(cell["ours"][i]) if cell["ours"][i] is not None else "—")
+                if cell["paper"]:
+                    row.append(_f(cell["paper"][i]))
+            rows.append(row)
+        lines.append(f"### Example {entry['example']}, {entry['variant']} drives")
+        lines.append("")
+        lines += _table(header, rows)
+        stopped = [n for n in names if not entry["controllers"][n]["completed"]]
+        for n in stopped:
+            lines.append("")
+            lines.append(
+                f"- {n}: stopped early ({entry['controllers'][n]['reason']}); "
+                "its RMS covers the samples up to the stop."
+            )
+        lines.append("")
+    ex2 = [r for r in report["runs"] if "rms_velocity_error_before_payload" in r]
+    if ex2:
+        lines += ["### Example 2 before and after the payload (t = 10 s)", ""]
+        rows = []
+        for r in ex2:
+            rows.append(
+                [
+                    r["key"],
+                    " / ".join(
+                        _f(v) if v is not None else "—"
+                        for v in r["rms_velocity_error_before_payload"]
+                    ),
+                    " / ".join(
+                        _f(v) if v is not None else "—"
+                        for v in r["rms_velocity_error_after_payload"]
+                    ),
+                ]
+            )
+        lines += _table(["run", "RMS on [0, 10) s per joint", "RMS on [10, 20) s"], rows)
+        lines.append("")
+    if "payload_bound" in report:
+        b = report["payload_bound"]
+        lines += [
+            "### What the rate limit allows after a 5 N·m step (Example 2)",
+            "",
+            "Lower bound on the velocity error for a torque step on each joint at "
+            "t = 10 s with |Δu| ≤ 0.02 N·m per ms (effective inertia 1/(M⁻¹)_jj at the "
+            "desired pose; see `metrics.PayloadBound`). The configured payload joint is "
+            f"{b['payload_joint']}.",
+            "",
+        ]
+        rows = [
+            [j, _f(i, 3), _f(p, 2), _f(r, 3)]
+            for j, i, p, r in zip(
+                b["joints"],
+                b["inertia_kg_m2"],
+                b["peak_error_rad_s"],
+                b["rms_lower_bound_rad_s"],
+                strict=True,
+            )
+        ]
+        lines += _table(
+            ["step on joint", "I_eff (kg·m²)", "peak error ≥ (rad/s)", "20 s RMS ≥ (rad/s)"],
+            rows,
+        )
+        lines.append("")
+    lines += ["## Limits audit (from the recorded frames)", ""]
+    rows = []
+    for r in report["runs"]:
+        rows.append(
+            [
+                r["key"],
+                _status(r),
+                " / ".join(f"{v:.3f}" for v in r["setpoint_audit"]["max_abs_u"]),
+                " / ".join(f"{v:.4f}" for v in r["setpoint_audit"]["max_abs_du"]),
+                f"{r['violations']} ({r['violations_any_slot']})",
+                " / ".join(str(v) for v in r["clamps_observed"]),
+                " / ".join(f"{v * 100:.0f}" for v in r["rate_binding_share"]),
+            ]
+        )
+    lines += _table(
+        [
+            "run",
+            "status",
+            "max abs u (N·m)",
+            "max abs Δu (N·m)",
+            "violations (any slot)",
+            "drive clamps",
+            "Δu at limit (% of samples)",
+        ],
+        rows,
+    )
+    a0 = report["runs"][0]["audit"][0] if report["runs"] else None
+    if a0:
+        lines.append("")
+        lines.append(
+            f"Limits: |u| ≤ {a0['u_limit']:g} N·m, |Δu| ≤ {a0['du_limit']:g} N·m per sample. "
+            "Violations: torque setpoints (ENABLE slots) over a limit; in brackets the count "
+            "of `exo-hil report`, which also reads the ignored torque field of safe-stop "
+            "slots. Drive clamps: samples at which the torque a drive reports applied "
+            "differs from the command (the session's count)."
+        )
+    lines.append("")
+    if report["ideal_vs_realistic"]:
+        lines += ["## Ideal vs realistic drives (RMS of the velocity error, rad/s)", ""]
+        rows = [
+            [
+                f"Example {e['example']}",
+                e["controller"],
+                " / ".join(_f(v) if v is not None else "—" for v in e["ideal"]),
+                " / ".join(_f(v) if v is not None else "—" for v in e["realistic"]),
+                "completed" if e["realistic_completed"] else f"stopped: {e['realistic_reason']}",
+            ]
+            for e in report["ideal_vs_realistic"]
+        ]
+        lines += _table(["example", "controller", "ideal", "realistic", "realistic run"], rows)
+        lines.append("")
+    if report["robust"]:
+        lines += [
+            "## Realistic drives: the paper's law vs the stability options (not in the paper)",
+            "",
+            "FFDL-MFACC on realistic drives, with the configs' `delay_compensation` and "
+            "`dead_zone_rad_s` (compensation of the one-sample transport delay, dead zone on "
+            "the estimator's prediction error) as shipped.",
+            "",
+        ]
+        rows = [
+            [
+                f"Example {e['example']}",
+                " / ".join(_f(v) if v is not None else "—" for v in e["paper_law"]),
+                " / ".join(_f(v) if v is not None else "—" for v in e["robust"]),
+                f"{e['delay_compensation']}, " + " / ".join(f"{v:g}" for v in e["dead_zone_rad_s"]),
+                "completed" if e["robust_completed"] else f"stopped: {e['robust_reason']}",
+            ]
+            for e in report["robust"]
+        ]
+        lines += _table(
+            ["example", "paper's law", "with the options", "options (dead zone rad/s)", "run"],
+            rows,
+        )
+        lines.append("")
+    if report["ablation"]:
+        lines += [
+            f"## Which part of the drive realism costs what (Example {ABLATION_EXAMPLE}, "
+            "FFDL-MFACC)",
+            "",
+            "Ideal drives plus one realistic ingredient at a time (values of the default drives).",
+            "",
+        ]
+        rows = [
+            [
+                e["variant"],
+                " / ".join(_f(v) if v is not None else "—" for v in e["rms"]),
+                "completed"
+                if e["completed"]
+                else f"stopped after {e['run_cycles']} cycles: {e['reason']}",
+            ]
+            for e in report["ablation"]
+        ]
+        lines += _table(["drives", "RMS velocity error per joint (rad/s)", "run"], rows)
+        lines.append("")
+    if report["envelope"]:
+        lines += ["## Envelope constraints (spec §7) on vs off, FFDL-MFACC", ""]
+        rows = [
+            [
+                f"Example {e['example']}",
+                e["drives"],
+                " / ".join(_f(v) if v is not None else "—" for v in e["off"]),
+                " / ".join(_f(v) if v is not None else "—" for v in e["on"]),
+                " / ".join(_f(v, 2) if v is not None else "—" for v in e["max_abs_velocity_off"]),
+                " / ".join(_f(v, 2) if v is not None else "—" for v in e["max_abs_velocity_on"]),
+                "completed" if e["on_completed"] else f"stopped: {e['on_reason']}",
+            ]
+            for e in report["envelope"]
+        ]
+        lines += _table(
+            [
+                "example",
+                "drives",
+                "RMS off",
+                "RMS on",
+                "max abs q̇ off (rad/s)",
+                "max abs q̇ on (rad/s)",
+                "run with the envelope",
+            ],
+            rows,
+        )
+        lines.append("")
+        lines.append(
+            f"Envelope velocity limit: {report['envelope'][0]['velocity_limit'][0]:g} rad/s; "
+            "range-of-motion rows opened to ±1000 rad (the paper's joints turn without bound)."
+        )
+        lines.append("")
+    if report["hildreth_vs_piqp"]:
+        lines += ["## Hildreth vs PIQP on the same run (FFDL-MFACC, ideal drives)", ""]
+        rows = [
+            [
+                f"Example {e['example']}",
+                " / ".join(_f(v) if v is not None else "—" for v in e["hildreth"]),
+                " / ".join(_f(v) if v is not None else "—" for v in e["piqp"]),
+                " / ".join(
+                    f"{v:.2e}" if v is not None else "—" for v in e["max_command_difference_nm"]
+                ),
+                str(e["samples_compared"]),
+            ]
+            for e in report["hildreth_vs_piqp"]
+        ]
+        lines += _table(
+            ["example", "RMS Hildreth", "RMS PIQP", "max abs u_H − u_P (N·m)", "samples"], rows
+        )
+        lines.append("")
+    lines += ["## Runtime", ""]
+    rows = [
+        [
+            r["key"],
+            f"{r['run_wall_s']:.1f}",
+            f"{r['us_per_cycle']:.0f}" if r["us_per_cycle"] else "—",
+            f"{r['wall_s']:.1f}",
+        ]
+        for r in report["runs"]
+    ]
+    lines += _table(["run", "trajectory wall (s)", "µs per cycle", "run + analysis (s)"], rows)
+    lines.append("")
+    if report["figures"]:
+        lines += ["## Figures", ""]
+        lines += [f"- `{f}`" for f in report["figures"]]
+        lines.append("")
+    return "\n".join(lines)
