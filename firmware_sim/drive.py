@@ -556,7 +556,11 @@ class Drive:
         vel = self._vel
         vm = w.velocity_max_rad_s
         vel = vm if vel > vm else -vm if vel < -vm else vel
-        u = self._u
+        # "sync": the torque just latched, in effect until the next SYNC. "receipt": a
+        # command may still change the coming interval's torque after this frame, so
+        # report what was applied over the interval that just ended (the truth the
+        # master's estimator needs, and a sequence whose steps are the real slew)
+        u = self._base if self._receipt else self._u
         tm = w.torque_max_nm
         u = tm if u > tm else -tm if u < -tm else u
         c = self._ctr

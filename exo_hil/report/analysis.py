@@ -60,6 +60,7 @@ class JointAudit:
     violations_du: int
     max_abs_applied: float
     max_abs_applied_du: float
+    violations_applied: int = 0  #: statuses reporting |u| or |Δu| beyond the limits
 
 
 @dataclass
@@ -89,7 +90,7 @@ class Analysis:
     @property
     def violations(self) -> int:
         """Samples over any limit, all joints."""
-        return sum(a.violations_u + a.violations_du for a in self.audit)
+        return sum(a.violations_u + a.violations_du + a.violations_applied for a in self.audit)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-able dict (without the series)."""
@@ -242,6 +243,9 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
                 violations_du=int(np.sum(np.abs(du) > du_lim + AUDIT_TOL)),
                 max_abs_applied=float(np.max(np.abs(a))) if len(a) else 0.0,
                 max_abs_applied_du=float(np.max(np.abs(da))),
+                violations_applied=int(
+                    np.sum(np.abs(a) > u_lim + AUDIT_TOL) + np.sum(np.abs(da) > du_lim + AUDIT_TOL)
+                ),
             )
         )
     series = _series(log, n)
