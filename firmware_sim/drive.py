@@ -108,6 +108,8 @@ class DriveSettings:
 
 #: Read-only parameters: the defect mask and the clamp / reject counters.
 _COUNTER_MAX = 1_000_000_000
+#: float round-off allowed on the slew comparison (far below the 1 mN·m wire LSB)
+_ROUND_OFF_NM = 1e-12
 _READ_ONLY = frozenset((Param.DEFECTS, Param.CLAMP_COUNT, Param.REJECT_COUNT))
 
 #: Param -> (settings field, lowest, highest, lowest exclusive, integer).
@@ -347,10 +349,12 @@ class Drive:
                 self._amp_flag = self._rate_flag = False
                 return
         if not self._no_slew:
+            # a request exactly at the limit differs from base ± step by float
+            # round-off (0.031 - 0.011 > 0.02): not a clamp; anything beyond is
             base, step = self._base, self._step_nm
-            if u > base + step:
+            if u > base + step + _ROUND_OFF_NM:
                 u, rate = base + step, True
-            elif u < base - step:
+            elif u < base - step - _ROUND_OFF_NM:
                 u, rate = base - step, True
         self._u = u
         enabled = st == _ENABLED
