@@ -55,7 +55,7 @@ def naive_session(cfg: Config, log: Path) -> SessionResult:
     session = Session(
         cfg, master, build_controller(cfg), recorder, make_clock("lockstep", cfg.timing.period_s)
     )
-    recorder._clock_ns = session.now_ns
+    recorder.use_clock(session.now_ns)
     try:
         return session.run()
     finally:

@@ -230,6 +230,10 @@ class SessionRecorder(can.Listener):
         self.closed = False
         self.messages = 0
 
+    def use_clock(self, clock_ns: Any) -> None:
+        """Take the log time of frames from ``clock_ns()`` (the session's clock, ns)."""
+        self._clock_ns = clock_ns
+
     # ----------------------------------------------------------------- writing
     def _write(self, topic: str, t_ns: int, payload: str) -> None:
         seq = self._seq[topic] = self._seq[topic] + 1

@@ -19,7 +19,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
 import can
 
@@ -196,25 +195,17 @@ def run_session(
             make_clock(cfg.timing.clock, cfg.timing.period_s),
             progress=progress,
         )
-        recorder_clock: Any = session.now_ns
         if isinstance(recorder, SessionRecorder):
-            recorder._clock_ns = recorder_clock
+            recorder.use_clock(session.now_ns)
         with _signals_to(session.interrupt):
             result = session.run()
         result.log_path = str(opts.log_path) if opts.log_path is not None else None
         result.bus_load = load.total
-        if isinstance(recorder, SessionRecorder):
-            recorder.record(
-                "/events",
-                session.now_ns(),
-                {
-                    "level": 2 if result.exit_code == 0 else 4,
-                    "message": f"session ended: {result.reason} (exit {result.exit_code})",
-                    "name": "exo_hil",
-                    "file": "",
-                    "line": 0,
-                },
-            )
+        recorder.event(
+            session.now_ns(),
+            "info" if result.exit_code == 0 else "error",
+            f"session ended: {result.reason} (exit {result.exit_code})",
+        )
     if result.exit_code == 0 and result.run_cycles == 0:
         raise SessionError("the session ran no cycle")  # pragma: no cover - defensive
     return result

@@ -222,7 +222,6 @@ class Session:
         self._last_applied = np.zeros(self.n)
         self._states: list[DriveState | None] = [None] * self.n
         self._faults = [FaultBits.NONE] * self.n
-        self._clamps = [0] * self.n
         self._interrupted = False
         self._sync_pending = False
 
@@ -406,7 +405,6 @@ class Session:
                 "state": [s.state.name if s else "?" for s in statuses],
                 "faults": [int(s.faults) if s else 0 for s in statuses],
                 "command_counter": [s.command_counter if s else 0 for s in statuses],
-                "clamped": self._clamps,
                 "rejected": self.master.counters.rejected_total,
             },
         )
@@ -547,7 +545,6 @@ class Session:
             self._startup()
             self._move_to_start()
             self.clock.start()
-            self.cycle_offset = self.cycle
             self._run_trajectory()
             self._ramp_down()
             self.event("info", "session completed")
@@ -557,8 +554,8 @@ class Session:
             self._fail(err)
         finally:
             self.result.wall_s = time.perf_counter() - start
-        self._read_drive_counters()
         self._summarise()
+        self._read_drive_counters()
         return self.result
 
     def _read_drive_counters(self) -> None:
