@@ -6,9 +6,13 @@ codec). Two clocks:
 - ``lockstep``: the physics advances exactly one period T per SYNC; the drives' clock
   is ``t_k = k·T`` at SYNC k (k = 0, 1, …) and stays there until the next SYNC. A run
   is deterministic and as fast as the processes allow.
-- ``realtime``: the physics advances on the wall clock, one period per T, commands or
-  not; the drives' clock is the wall clock, so a stalled controller meets the
-  watchdog as on hardware.
+- ``realtime``: the drives' clock is the wall clock, so a stalled controller meets
+  the watchdog as on hardware. The physics is phase-locked to the SYNCs, as a drive
+  in cyclic synchronous mode locks its control loop to SYNC: each SYNC runs the
+  period after it exactly as in lockstep (so the transport delay is the same one
+  sample), and when no SYNC has come 1.5 T after the last one the physics runs on by
+  itself, one period per T of wall time, under the torque in effect (sync loss: the
+  arm does not freeze because the master stalled).
 
 Timing within a cycle (``drives.apply_at``), lockstep:
 
@@ -74,6 +78,7 @@ REJECT_REASONS: tuple[tuple[type[Exception], str], ...] = (
     (UnknownFrameError, "unknown_id"),
 )
 _MAX_CATCH_UP = 50  # realtime: periods of physics run at once before skipping ahead
+_SYNC_LOSS_PERIODS = 1.5  # realtime: the physics runs on alone this long after a SYNC
 
 
 def reject_reason(err: Exception) -> str:
@@ -201,6 +206,9 @@ class VirtualExoskeleton:
         self._last_activity = self._wall0
         self._closed = False
         self._prepared = False  # receipt mode: the first SYNC has no interval before it
+        # realtime: when the physics runs on without SYNCs (sync loss)
+        self._next_free_wall = self._wall0 + self.period_s
+        self._free_since_sync = False
         if self.defects:
             _log.warning(
                 "virtual exoskeleton started WITH DEFECTS (mask 0x%02X): not a safe drive set",
@@ -353,22 +361,26 @@ class VirtualExoskeleton:
 
     # -- the cycle --------------------------------------------------------------------
     def _on_sync(self) -> None:
-        self._last_activity = self._now_wall()
-        if self.clock == "realtime":
-            now = self._t = self._now_wall() - self._wall0
-            self._sample_and_report(now)
-            self.cycles += 1
-            return
+        wall = self._last_activity = self._now_wall()
+        realtime = self.clock == "realtime"
+        if realtime:
+            self._next_free_wall = wall + _SYNC_LOSS_PERIODS * self.period_s
         if self.receipt:
-            if self._prepared:
-                self._advance(self._t)
-                self._t = self.cycles * self.period_s
+            # the interval before this SYNC, unless sync loss already ran the physics
+            if self._prepared and not self._free_since_sync:
+                self._advance()
             self._prepared = True
+            self._free_since_sync = False
+            self._t = wall - self._wall0 if realtime else self.cycles * self.period_s
             self._sample_and_report(self._t)
         else:
-            now = self._t = self.cycles * self.period_s
+            now = self._t = wall - self._wall0 if realtime else self.cycles * self.period_s
             self._sample_and_report(now)
-            self._advance(now)
+            # the statuses leave before the physics runs: the master computes the
+            # next command while this process integrates the coming period
+            if self.bus is not None:
+                self._flush()
+            self._advance()
         self.cycles += 1
 
     def _sample_and_report(self, now: float) -> None:
@@ -382,8 +394,9 @@ class VirtualExoskeleton:
                 d.outbox.clear()
             tx.append(d.status())
 
-    def _advance(self, t_start: float) -> None:
-        """Run the physics for one period from ``t_start`` under the torques in effect."""
+    def _advance(self) -> None:
+        """Run the physics for one more period under the torques in effect."""
+        t_start = self.ticks * self.period_s
         plant = self.plant
         dq = plant.dq
         drives = self.drives
@@ -409,7 +422,7 @@ class VirtualExoskeleton:
             return 0
         if self.clock == "realtime":
             self._run_due_ticks()
-            timeout_s = min(timeout_s, max(0.0, self._next_tick_wall() - self._now_wall()))
+            timeout_s = min(timeout_s, max(0.0, self._next_free_wall - self._now_wall()))
         handled = 0
         frame = bus.recv(timeout_s)
         while frame is not None:
@@ -436,22 +449,23 @@ class VirtualExoskeleton:
                 d.send_heartbeat()
             self._collect()
 
-    def _next_tick_wall(self) -> float:
-        return self._wall0 + (self.ticks + 1) * self.period_s
-
     def _run_due_ticks(self) -> None:
+        # realtime sync loss: no SYNC for 1.5 T -- the physics runs on by itself
         wall = self._now_wall()
-        due = int((wall - self._wall0) / self.period_s) - self.ticks
-        if due <= 0:
+        late = wall - self._next_free_wall
+        if late <= 0.0:
             return
+        period = self.period_s
+        due = int(late / period) + 1
         if due > _MAX_CATCH_UP:
             _log.warning("realtime physics %d periods late: skipping ahead", due)
             self.ticks += due - _MAX_CATCH_UP
             due = _MAX_CATCH_UP
+        self._next_free_wall += (int(late / period) + 1) * period
+        self._free_since_sync = True
+        now = self._t = wall - self._wall0
         for _ in range(due):
-            t = self.ticks * self.period_s
-            self._advance(t)
-            self._t = now = self.ticks * self.period_s
+            self._advance()
             for d in self.drives:
                 faults = d.faults
                 d.tick(now)

@@ -198,7 +198,8 @@ def test_realtime_physics_runs_and_watchdog_meets_stalled_controller(codec: Code
             master.collect()
             clock.t += 0.030  # the controller stalls: no SYNC, no command
             exo.poll(0.0)
-            assert exo.ticks == 40  # the physics went on
+            # the physics went on: alone from 1.5 T after the last SYNC, one period per T
+            assert exo.ticks == 39
             got = master.collect()
             assert {e.node for e in of(got, Emergency)} == set(NODES)
             sts = of(got, DriveStatus)  # reported at once, without a SYNC
@@ -209,3 +210,36 @@ def test_realtime_physics_runs_and_watchdog_meets_stalled_controller(codec: Code
     finally:
         mbus.shutdown()
         ebus.shutdown()
+
+
+def test_realtime_physics_is_phase_locked_to_sync(codec: Codec) -> None:
+    # A realtime drive set fed SYNCs with ±0.2 T of jitter integrates exactly the
+    # periods a lockstep one does: the transport delay stays one sample (no 1-2 sample
+    # wobble from a physics clock that runs out of phase with the master's SYNCs).
+    def drive(clock: str) -> list[float]:
+        ch = f"fw-lock-{clock}"
+        mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+        ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+        fake = FakeClock()
+        try:
+            master = Master(mbus, codec, NODES)
+            exo = VirtualExoskeleton(ebus, codec, make_config(), clock=clock, time_source=fake)
+            try:
+                master.command(CW.READY)
+                master.command(CW.ENABLE, ARM)
+                exo.poll(0.0)
+                for k in range(200):
+                    fake.t = 100.0005 + 0.001 * k + 0.0002 * (-1) ** k
+                    torque = 0.5 * ((k // 20) % 2)
+                    master.command(CW.ENABLE, (torque + 0.3, 0.3, 0.3, 0.0, 0.0))
+                    master.sync()
+                    exo.poll(0.0)
+                assert exo.ticks == 200
+                return exo.q
+            finally:
+                exo.close()
+        finally:
+            mbus.shutdown()
+            ebus.shutdown()
+
+    assert drive("realtime") == drive("lockstep")
