@@ -34,7 +34,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    MessageIndex,
     Metadata,
     MetadataIndex,
     Schema,
@@ -46,6 +45,8 @@ MAGIC = b"\x89MCAP0\r\n"
 #: opcode (u8), record length (u64), channel id (u16), sequence (u32), log, publish time
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
+#: opcode (u8), record length (u64), channel id (u16), byte length of the entries (u32)
+_INDEX_HEAD = struct.Struct("<BQHI")
 
 
 class LeanMcapWriter:
@@ -189,9 +190,13 @@ class LeanMcapWriter:
         offsets: dict[int, int] = {}
         index_start = self._offset
         for channel_id, flat in self._chunk_index.items():
-            entries = list(zip(flat[0::2], flat[1::2], strict=True))
+            # a MessageIndex record, packed at once from the flat (time, offset) list
             offsets[channel_id] = self._offset
-            self._record(MessageIndex(channel_id=channel_id, records=entries))
+            body = 8 * len(flat)
+            self._write(
+                _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + body, channel_id, body)
+                + struct.pack(f"<{len(flat)}Q", *flat)
+            )
         self._chunk_indexes.append(
             ChunkIndex(
                 message_start_time=self._chunk_start,

@@ -29,14 +29,15 @@ several times faster than ``json.dumps`` and produces the same JSON.
 
 from __future__ import annotations
 
-import base64
 import json
 import os
+from base64 import b64encode
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import can
+import numpy as np
 
 from exo_hil.errors import LogFileError
 from exo_hil.runtime.mcap_writer import LeanMcapWriter
@@ -159,7 +160,12 @@ def _stamp(t_ns: int) -> str:
 
 
 def _floats(values: Iterable[float]) -> str:
-    return "[" + ",".join(repr(float(v)) for v in values) + "]"
+    """A JSON array of floats (``NaN``/``Infinity`` as ``json.dumps`` writes them)."""
+    if isinstance(values, np.ndarray):
+        text = str(values.tolist())  # repr of every float, as json.dumps writes them
+        if "n" not in text:  # neither nan nor inf
+            return text
+    return json.dumps([float(v) for v in values], allow_nan=True)
 
 
 class SessionRecorder(can.Listener):
@@ -224,6 +230,12 @@ class SessionRecorder(can.Listener):
             for topic, schema in TOPICS.items()
         }
         self._seq = dict.fromkeys(self._channels, 0)
+        self._add = self._writer.add_message
+        self._can_id = self._channels["/can"]
+        self._can_seq = 0
+        self._can_heads: dict[tuple[int, bool, bool, bool, bool, int, bool], str] = {}
+        self._stamp_ns = -1
+        self._stamp_text = ""
         self._names = "[" + ",".join(json.dumps(n) for n in joint_names) + "]"
         self._clock_ns = clock_ns
         self.last_ns = 0
@@ -237,15 +249,16 @@ class SessionRecorder(can.Listener):
     # ----------------------------------------------------------------- writing
     def _write(self, topic: str, t_ns: int, payload: str) -> None:
         seq = self._seq[topic] = self._seq[topic] + 1
-        self._writer.add_message(
-            channel_id=self._channels[topic],
-            log_time=t_ns,
-            data=payload.encode(),
-            publish_time=t_ns,
-            sequence=seq,
-        )
+        self._add(self._channels[topic], t_ns, payload.encode(), t_ns, seq)
         self.messages += 1
         self.last_ns = t_ns
+
+    def _stamp(self, t_ns: int) -> str:
+        # every frame and record of a cycle has the same log time: format it once
+        if t_ns != self._stamp_ns:
+            self._stamp_ns = t_ns
+            self._stamp_text = _stamp(t_ns)
+        return self._stamp_text
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Store a metadata record (e.g. the resolved config)."""
@@ -262,17 +275,31 @@ class SessionRecorder(can.Listener):
         if self.closed:
             return
         t_ns = self._clock_ns() if self._clock_ns is not None else int(msg.timestamp * 1e9)
-        direction = "rx" if msg.is_rx else "tx"
-        data = base64.b64encode(bytes(msg.data)).decode()
-        payload = (
-            f'{{"timestamp":{_stamp(t_ns)},"id":{msg.arbitration_id},'
-            f'"extended":{"true" if msg.is_extended_id else "false"},'
-            f'"fd":{"true" if msg.is_fd else "false"},'
-            f'"brs":{"true" if msg.bitrate_switch else "false"},'
-            f'"error":{"true" if msg.is_error_frame else "false"},'
-            f'"dlc":{len(msg.data)},"dir":"{direction}","data":"{data}"}}'
+        data = bytes(msg.data)
+        key = (
+            msg.arbitration_id,
+            msg.is_extended_id,
+            msg.is_fd,
+            msg.bitrate_switch,
+            msg.is_error_frame,
+            len(data),
+            msg.is_rx,
         )
-        self._write("/can", t_ns, payload)
+        head = self._can_heads.get(key)
+        if head is None:  # the fields after the timestamp, the same for every such frame
+            head = self._can_heads[key] = (
+                f'"id":{msg.arbitration_id},'
+                f'"extended":{"true" if msg.is_extended_id else "false"},'
+                f'"fd":{"true" if msg.is_fd else "false"},'
+                f'"brs":{"true" if msg.bitrate_switch else "false"},'
+                f'"error":{"true" if msg.is_error_frame else "false"},'
+                f'"dlc":{len(data)},"dir":"{"rx" if msg.is_rx else "tx"}","data":"'
+            )
+        payload = f'{{"timestamp":{self._stamp(t_ns)},{head}{b64encode(data).decode()}"}}'
+        seq = self._can_seq = self._can_seq + 1
+        self._add(self._can_id, t_ns, payload.encode(), t_ns, seq)
+        self.messages += 1
+        self.last_ns = t_ns
 
     def joint_state(
         self,
@@ -284,7 +311,7 @@ class SessionRecorder(can.Listener):
     ) -> None:
         """Write a ``foxglove.JointState`` to ``/joint_states`` or ``/joint_targets``."""
         payload = (
-            f'{{"timestamp":{_stamp(t_ns)},"name":{self._names},'
+            f'{{"timestamp":{self._stamp(t_ns)},"name":{self._names},'
             f'"position":{_floats(position)},"velocity":{_floats(velocity)},'
             f'"effort":{_floats(effort)}}}'
         )
@@ -293,7 +320,7 @@ class SessionRecorder(can.Listener):
     def record(self, topic: str, t_ns: int, fields: Mapping[str, Any]) -> None:
         """Write a JSON record (``/controller``, ``/drives``, ``/timing``)."""
         body = json.dumps(fields, separators=(",", ":"), allow_nan=True)
-        self._write(topic, t_ns, f'{{"timestamp":{_stamp(t_ns)},{body[1:]}')
+        self._write(topic, t_ns, f'{{"timestamp":{self._stamp(t_ns)},{body[1:]}')
 
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None:
         """Write a ``foxglove.Log`` entry to ``/events``."""

@@ -433,14 +433,17 @@ class Session:
 
     def _follow(self, traj: Trajectory, cycles: int) -> None:
         period = self.period_s
+        # the whole reference at once (row k: t = k·T), one row more for y_d(k+1)
+        refs = traj.sample(np.arange(cycles + 1, dtype=np.float64) * period)
+        q_ref, dq_ref, ddq_ref = refs.q_rad, refs.dq_rad_s, refs.ddq_rad_s2
+        for rows in (q_ref, dq_ref, ddq_ref):
+            rows.setflags(write=False)  # shared with the controller and the log, row by row
         for k in range(cycles):
             if self._interrupted:
                 raise SessionInterrupted("interrupted: safe stop")
             t = k * period
-            ref = traj.at(t)
-            ref_next = traj.at(t + period)
             t_cycle = time.perf_counter()
-            self._step(ref, ref_next.dq_rad_s, t)
+            self._step(Reference(q_ref[k], dq_ref[k], ddq_ref[k]), dq_ref[k + 1], t)
             self._timing(
                 self.clock.stats.jitter_s[-1] if self.clock.stats.jitter_s else 0.0,
                 time.perf_counter() - t_cycle,

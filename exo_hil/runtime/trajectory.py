@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,10 @@ class Trajectory(Protocol):
     def duration_s(self) -> float: ...
 
     def at(self, t_s: float) -> Reference: ...
+
+    def sample(self, t_s: FloatArray) -> Reference:
+        """The reference at every time of ``t_s`` at once: arrays of shape (len(t_s), n)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,10 @@ class CosineVelocityProfile:
             ddq = c * w * sin
         return Reference(q, dq, ddq)
 
+    def sample(self, t_s: FloatArray) -> Reference:
+        """The reference at every time of ``t_s``: arrays of shape (len(t_s), n)."""
+        return self.at(np.asarray(t_s, dtype=float)[:, None])  # type: ignore[arg-type]
+
 
 @dataclass(frozen=True)
 class QuinticMove:
@@ -88,10 +96,23 @@ class QuinticMove:
             zero = np.zeros_like(d)
             return Reference(self.q_end_rad.copy(), zero, zero.copy())
         tau = min(max(t_s / self.duration_s, 0.0), 1.0)
+        return self._at_phase(tau)
+
+    def _at_phase(self, tau: Any) -> Reference:
+        d = self.q_end_rad - self.q_start_rad
         s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
         ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / self.duration_s
         dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / self.duration_s**2
         return Reference(self.q_start_rad + s * d, ds * d, dds * d)
+
+    def sample(self, t_s: FloatArray) -> Reference:
+        """The reference at every time of ``t_s``: arrays of shape (len(t_s), n)."""
+        t = np.asarray(t_s, dtype=float)[:, None]
+        if self.duration_s <= 0.0:
+            shape = (t.shape[0], self.q_end_rad.shape[0])
+            zero = np.zeros(shape)
+            return Reference(np.broadcast_to(self.q_end_rad, shape).copy(), zero, zero.copy())
+        return self._at_phase(np.clip(t / self.duration_s, 0.0, 1.0))
 
 
 def therapy_trajectory(

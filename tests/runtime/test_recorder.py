@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import base64
 import io
 import json
+import math
 from pathlib import Path
 
 import can
+import numpy as np
 from mcap.reader import make_reader
 
 from exo_hil.report.logfile import read_log
@@ -90,3 +93,82 @@ def test_a_killed_recorder_loses_at_most_its_open_chunk(tmp_path: Path) -> None:
     # one chunk of 4 KiB holds a few dozen of these messages
     assert 2000 - kept < 60
     assert kept > 0
+
+
+def _frames() -> list[can.Message]:
+    rx = can.Message(arbitration_id=0x181, data=bytes(range(16)), is_fd=True, bitrate_switch=True)
+    tx = can.Message(arbitration_id=0x080, data=b"\x01\x02", is_fd=False, is_rx=False)
+    ext = can.Message(arbitration_id=0x1ABCDE, data=b"", is_extended_id=True)
+    err = can.Message(arbitration_id=0, is_error_frame=True)
+    return [rx, tx, ext, err, rx, tx]
+
+
+def _expected_can(msg: can.Message, t_ns: int) -> dict[str, object]:
+    return {
+        "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
+        "id": msg.arbitration_id,
+        "extended": msg.is_extended_id,
+        "fd": msg.is_fd,
+        "brs": msg.bitrate_switch,
+        "error": msg.is_error_frame,
+        "dlc": len(msg.data),
+        "dir": "rx" if msg.is_rx else "tx",
+        "data": base64.b64encode(bytes(msg.data)).decode(),
+    }
+
+
+def test_hand_serialised_records_are_the_json_of_their_fields(tmp_path: Path) -> None:
+    # the hot paths format JSON by hand (cached frame heads, str() of float lists):
+    # the result must parse to exactly the fields json.dumps would write
+    path = tmp_path / "h.mcap"
+    clock = iter(range(1_999_999_990, 2_000_000_100, 7))
+    times: list[int] = []
+
+    def now() -> int:
+        times.append(next(clock))
+        return times[-1]
+
+    rec = SessionRecorder(path, ["a", "b", "c"], clock_ns=now)
+    frames = _frames()
+    for f in frames:
+        rec.on_message_received(f)
+    pos = np.array([0.1, -2.5e-7, 3.0])
+    rec.joint_state("/joint_states", 11, pos, [1.0, 2.0, 1e300], np.array([0.0, -0.0, 5.5]))
+    rec.joint_state("/joint_targets", 12, np.array([np.nan, np.inf, -np.inf]), pos, pos)
+    rec.close()
+    log = read_log(path)
+    assert [m for _, m in log.messages("/can")] == [
+        _expected_can(f, t) for f, t in zip(frames, times, strict=True)
+    ]
+    (_, st), (_, tg) = log.messages("/joint_states")[0], log.messages("/joint_targets")[0]
+    assert st["position"] == pos.tolist() and st["velocity"] == [1.0, 2.0, 1e300]
+    assert st["effort"] == [0.0, -0.0, 5.5] and math.copysign(1, st["effort"][1]) == -1
+    assert math.isnan(tg["position"][0]) and tg["position"][1:] == [math.inf, -math.inf]
+
+
+def test_lean_and_reference_writers_store_the_same_messages(tmp_path: Path) -> None:
+    def record(path: Path, reference: bool) -> None:
+        rec = SessionRecorder(
+            path, ["a"], chunk_size=2048, clock_ns=lambda: 42, reference_writer=reference
+        )
+        for i in range(500):
+            for f in _frames():
+                rec.on_message_received(f)
+            rec.joint_state("/joint_states", 42 + i, np.array([i * 0.1]), [0.0], [1.0])
+            rec.record("/timing", 42 + i, {"cycle": i, "jitter_s": i * 1e-6})
+        rec.close()
+
+    record(tmp_path / "lean.mcap", False)
+    record(tmp_path / "ref.mcap", True)
+
+    def messages(path: Path) -> list[tuple[str, int, int, bytes]]:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            return [
+                (ch.topic, m.log_time, m.sequence, m.data)
+                for _, ch, m in reader.iter_messages(log_time_order=False)
+            ]
+
+    lean = messages(tmp_path / "lean.mcap")
+    assert len(lean) == 500 * 8
+    assert lean == messages(tmp_path / "ref.mcap")
