@@ -322,6 +322,10 @@ class SessionRecorder(can.Listener):
         body = json.dumps(fields, separators=(",", ":"), allow_nan=True)
         self._write(topic, t_ns, f'{{"timestamp":{self._stamp(t_ns)},{body[1:]}')
 
+    def record_json(self, topic: str, t_ns: int, members: str) -> None:
+        """Write a record whose members (``"a":1,"b":[2]``) are already JSON text."""
+        self._write(topic, t_ns, f'{{"timestamp":{self._stamp(t_ns)},{members}}}')
+
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None:
         """Write a ``foxglove.Log`` entry to ``/events``."""
         fields = {"level": LEVELS[level], "message": message, "name": name, "file": "", "line": 0}
@@ -369,6 +373,9 @@ class NullRecorder(can.Listener):
         """Drop the record."""
 
     def record(self, topic: str, t_ns: int, fields: Mapping[str, Any]) -> None:
+        """Drop the record."""
+
+    def record_json(self, topic: str, t_ns: int, members: str) -> None:
         """Drop the record."""
 
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None:

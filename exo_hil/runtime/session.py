@@ -19,6 +19,7 @@ result's exit code says why.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -93,6 +94,8 @@ class Recorder(Protocol):
     ) -> None: ...
 
     def record(self, topic: str, t_ns: int, fields: dict[str, Any]) -> None: ...
+
+    def record_json(self, topic: str, t_ns: int, members: str) -> None: ...
 
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None: ...
 
@@ -222,6 +225,8 @@ class Session:
         self._last_applied = np.zeros(self.n)
         self._states: list[DriveState | None] = [None] * self.n
         self._faults = [FaultBits.NONE] * self.n
+        self._nodes_json = json.dumps(list(cfg.robot.node_ids))
+        self._drive_states_json = self._states_json()
         self._interrupted = False
         self._sync_pending = False
 
@@ -267,11 +272,17 @@ class Session:
             )
         self.cycle += 1
 
+    def _states_json(self) -> str:
+        states = [s.name if s else "?" for s in self._states]
+        faults = [int(f) for f in self._faults]
+        return f'"state":{json.dumps(states)},"faults":{faults}'
+
     def _on_drive_change(self, i: int, state: DriveState, faults: FaultBits) -> None:
         node = self.cfg.robot.node_ids[i]
         old = self._states[i]
         self._states[i] = state
         self._faults[i] = faults
+        self._drive_states_json = self._states_json()
         text = (
             f"drive {node} ({self.cfg.robot.joints[i]}): {old.name if old else '-'} → {state.name}"
         )
@@ -395,18 +406,15 @@ class Session:
                 "info": info,
             },
         )
+        # /drives by hand: a dozen small lists a cycle through json.dumps cost more
+        # than the control law; state names and fault bits only change on events
         statuses = self.master.statuses
-        rec.record(
+        counters = [s.command_counter if s else 0 for s in statuses]
+        rec.record_json(
             "/drives",
             t_ns,
-            {
-                "cycle": self.cycle,
-                "node": list(self.cfg.robot.node_ids),
-                "state": [s.state.name if s else "?" for s in statuses],
-                "faults": [int(s.faults) if s else 0 for s in statuses],
-                "command_counter": [s.command_counter if s else 0 for s in statuses],
-                "rejected": self.master.counters.rejected_total,
-            },
+            f'"cycle":{self.cycle},"node":{self._nodes_json},{self._drive_states_json},'
+            f'"command_counter":{counters},"rejected":{self.master.counters.rejected_total}',
         )
         if self.phase == "run":
             lg = self.log
@@ -419,16 +427,11 @@ class Session:
             lg.u_applied.append(applied)
 
     def _timing(self, late_s: float, cycle_s: float) -> None:
-        self.recorder.record(
+        self.recorder.record_json(
             "/timing",
             self.now_ns(),
-            {
-                "cycle": self.cycle,
-                "phase": self.phase,
-                "cycle_time_s": cycle_s,
-                "jitter_s": late_s,
-                "overruns": self.clock.stats.overruns,
-            },
+            f'"cycle":{self.cycle},"phase":"{self.phase}","cycle_time_s":{float(cycle_s)!r},'
+            f'"jitter_s":{float(late_s)!r},"overruns":{self.clock.stats.overruns}',
         )
 
     def _follow(self, traj: Trajectory, cycles: int) -> None:
