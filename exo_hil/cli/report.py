@@ -22,6 +22,10 @@ def format_report(analyses: list[Analysis]) -> str:
                 f"note: {a.path} is truncated ({a.truncation_reason}); "
                 "read up to its last complete chunk"
             )
+        for topic, count in a.bad_messages.items():
+            lines.append(
+                f"note: {a.path}: {count} message(s) on {topic} are not JSON objects; skipped"
+            )
     lines.append(
         "RMS of the velocity error (rad/s) per joint"
         + (", ratio to the first log in brackets" if len(analyses) > 1 else "")

@@ -86,6 +86,8 @@ class Analysis:
     master_rejects: int
     events: list[str]
     series: Series | None = None
+    #: log messages that were not JSON objects, per topic (skipped)
+    bad_messages: dict[str, int] = field(default_factory=dict)
 
     @property
     def violations(self) -> int:
@@ -114,6 +116,7 @@ class Analysis:
             "drive_rejects": self.drive_rejects,
             "master_rejects": self.master_rejects,
             "events": self.events,
+            "bad_messages": self.bad_messages,
         }
 
 
@@ -277,4 +280,5 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         master_rejects=int(last.get("rejected", 0)),
         events=[str(rec.get("message", "")) for _, rec in log.messages("/events")],
         series=series if keep_series else None,
+        bad_messages=dict(log.undecodable),
     )

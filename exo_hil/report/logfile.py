@@ -3,41 +3,96 @@
 A session killed mid-run leaves an MCAP file without its summary and footer, whose
 last chunk was never written. :func:`read_log` streams the records and stops at the
 first one that is incomplete, so every complete chunk is read; ``SessionLog.truncated``
-then says so. Messages are decoded from JSON into plain dicts.
+then says so.
+
+The reader is the counterpart of :mod:`exo_hil.runtime.mcap_writer`: it walks the
+records itself and unpacks the message records of each chunk with ``struct`` (the
+``mcap`` package's stream reader builds an object per message, ≈ 4× slower), and the
+few other records it needs (channels, metadata, attachments) with the ``mcap``
+package's own record classes. Messages are kept as JSON text and decoded into plain
+dicts when a topic is first asked for, so a reader that needs three topics does not
+pay for seven.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import struct
+import zlib
 from collections import defaultdict
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
-from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.records import Attachment, Channel, Metadata
 
 from exo_hil.errors import LogFileError
+
+_MAGIC = b"\x89MCAP0\r\n"
+_RECORD = struct.Struct("<BQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, uncompressed crc
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x04, 0x05, 0x06
+_OP_ATTACHMENT, _OP_METADATA, _OP_DATA_END = 0x09, 0x0C, 0x0F
+
+
+class _Truncated(Exception):
+    """The file ends inside a record (or a record does not parse)."""
 
 
 @dataclass
 class SessionLog:
-    """The decoded content of one session log."""
+    """The content of one session log (messages decoded from JSON on first use)."""
 
     path: Path
     truncated: bool = False
     truncation_reason: str = ""
-    topics: dict[str, list[tuple[int, dict[str, Any]]]] = field(
-        default_factory=lambda: defaultdict(list)
-    )
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
+    #: messages per topic that were not a JSON object (skipped)
+    undecodable: dict[str, int] = field(default_factory=dict)
+    _raw: dict[str, list[tuple[int, bytes]]] = field(
+        default_factory=lambda: defaultdict(list), repr=False
+    )
+    _decoded: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict, repr=False)
+
+    @property
+    def topics(self) -> list[str]:
+        """The topics that have messages."""
+        return [t for t, msgs in self._raw.items() if msgs]
 
     def messages(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
         """``(log_time_ns, message)`` pairs of ``topic``, in log order."""
-        return self.topics.get(topic, [])
+        got = self._decoded.get(topic)
+        if got is None:
+            got = self._decoded[topic] = self._decode(topic)
+        return got
+
+    def _decode(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
+        raw = self._raw.get(topic, [])
+        if not raw:
+            return []
+        try:  # one parse of the whole topic as a JSON array: no per-message call overhead
+            values = json.loads(b"[" + b",".join(data for _, data in raw) + b"]")
+            if len(values) == len(raw) and all(isinstance(v, dict) for v in values):
+                return [(t, v) for (t, _), v in zip(raw, values, strict=True)]
+        except ValueError:
+            pass
+        out = []  # some message is not a JSON object: keep the others, count it
+        for t, data in raw:
+            try:
+                value = json.loads(data)
+            except ValueError:
+                value = None
+            if isinstance(value, dict):
+                out.append((t, value))
+            else:
+                self.undecodable[topic] = self.undecodable.get(topic, 0) + 1
+        return out
 
     @property
     def config_toml(self) -> str | None:
@@ -55,40 +110,131 @@ class SessionLog:
         return meta.get("name", self.path.stem)
 
 
-def read_log(path: str | os.PathLike[str]) -> SessionLog:
-    """Read every complete record of an MCAP session log."""
+def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> SessionLog:
+    """Read every complete record of an MCAP session log (only ``topics``, if given)."""
     p = Path(path)
     try:
         f = open(p, "rb")  # noqa: SIM115 - closed below
     except OSError as err:
         raise LogFileError(f"{p}: cannot open the session log: {err.strerror or err}") from err
     out = SessionLog(path=p)
-    channels: dict[int, str] = {}
+    wanted = None if topics is None else set(topics)
+    channels: dict[int, list[tuple[int, bytes]]] = {}
     finished = False
     with f:
         try:
-            for record in StreamReader(f, record_size_limit=64 * 1024 * 1024).records:
-                if isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic is not None:
-                        out.topics[topic].append((record.log_time, json.loads(record.data)))
-                elif isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                elif isinstance(record, Metadata):
-                    out.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Attachment):
-                    out.attachments[record.name] = bytes(record.data)
-                elif isinstance(record, DataEnd | Footer):
+
+            def on_channel(body: bytes) -> None:
+                ch = Channel.read(ReadDataStream(io.BytesIO(body)))
+                if wanted is None or ch.topic in wanted:
+                    channels[ch.id] = out._raw[ch.topic]
+
+            if f.read(len(_MAGIC)) != _MAGIC:
+                raise LogFileError(
+                    f"{p}: not an exo-hil MCAP session log (expected the MCAP magic at its start)"
+                )
+            for opcode, body in _records(f):
+                if opcode == _OP_CHUNK:
+                    _read_chunk(body, channels, on_channel)
+                elif opcode == _OP_MESSAGE:
+                    _read_messages(body, channels, on_channel, single=True)
+                elif opcode == _OP_CHANNEL:
+                    on_channel(body)
+                elif opcode == _OP_METADATA:
+                    md = Metadata.read(ReadDataStream(io.BytesIO(body)))
+                    out.metadata[md.name] = dict(md.metadata)
+                elif opcode == _OP_ATTACHMENT:
+                    att = Attachment.read(ReadDataStream(io.BytesIO(body)))
+                    out.attachments[att.name] = bytes(att.data)
+                elif opcode in (_OP_DATA_END, _OP_FOOTER):
                     finished = True
-        except (McapError, EOFError, ValueError, KeyError, OSError) as err:
-            out.truncated = True
-            out.truncation_reason = f"{type(err).__name__}: {err}"
-        except Exception as err:  # a corrupt chunk can fail inside a decompressor
+                    break
+        except LogFileError:
+            raise
+        except Exception as err:  # a short read, a corrupt chunk, a decompressor error
             out.truncated = True
             out.truncation_reason = f"{type(err).__name__}: {err}"
     if not finished and not out.truncated:
         out.truncated = True
         out.truncation_reason = "no footer (the writer did not finish)"
-    if not channels and not out.metadata:
+    if not out._raw and not out.metadata:
         raise LogFileError(f"{p}: not an exo-hil MCAP session log (no channels found)")
     return out
+
+
+def _records(f: IO[bytes]) -> Iterable[tuple[int, bytes]]:
+    """(opcode, body) of every complete record from here; _Truncated at a partial one."""
+    read = f.read
+    size = _RECORD.size
+    while True:
+        head = read(size)
+        if not head:
+            return
+        if len(head) < size:
+            raise _Truncated(f"the file ends inside a record header ({len(head)} bytes)")
+        opcode, length = _RECORD.unpack(head)
+        body = read(length)
+        if len(body) < length:
+            raise _Truncated(
+                f"the file ends inside a record (opcode 0x{opcode:02X}, "
+                f"{len(body)} of {length} bytes)"
+            )
+        yield opcode, body
+
+
+def _read_chunk(
+    body: bytes,
+    channels: dict[int, list[tuple[int, bytes]]],
+    on_channel: Callable[[bytes], None],
+) -> None:
+    _, _, size, crc = _CHUNK_HEAD.unpack_from(body, 0)
+    pos = _CHUNK_HEAD.size
+    (n,) = struct.unpack_from("<I", body, pos)
+    compression = body[pos + 4 : pos + 4 + n].decode()
+    pos += 4 + n
+    (n,) = struct.unpack_from("<Q", body, pos)
+    data = body[pos + 8 : pos + 8 + n]
+    if compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    elif compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(data)
+    elif compression:
+        raise _Truncated(f"unknown chunk compression {compression!r}")
+    if len(data) != size or (crc and zlib.crc32(data) != crc):
+        raise _Truncated("a chunk does not match its size or CRC")
+    _read_messages(data, channels, on_channel, single=False)
+
+
+def _read_messages(
+    data: bytes,
+    channels: dict[int, list[tuple[int, bytes]]],
+    on_channel: Callable[[bytes], None],
+    *,
+    single: bool,
+) -> None:
+    """Collect the message records of a chunk's records (or of one message body)."""
+    unpack_msg = _MESSAGE_HEAD.unpack_from
+    fields = _MESSAGE_HEAD.size
+    if single:  # a bare Message record's body outside any chunk
+        cid, _, log_time, _ = unpack_msg(data, 0)
+        sink = channels.get(cid)
+        if sink is not None:
+            sink.append((log_time, data[fields:]))
+        return
+    unpack_head = _RECORD.unpack_from
+    pos, end = 0, len(data)
+    while pos < end:
+        opcode, length = unpack_head(data, pos)
+        pos += 9
+        if opcode == _OP_MESSAGE:
+            cid, _, log_time, _ = unpack_msg(data, pos)
+            sink = channels.get(cid)
+            if sink is not None:
+                sink.append((log_time, data[pos + fields : pos + length]))
+        elif opcode == _OP_CHANNEL:  # writers may put channels inside chunks
+            on_channel(data[pos : pos + length])
+        pos += length
