@@ -8,6 +8,7 @@ injection (``--defect``) also needs ``EXOHIL_ALLOW_DEFECTS=1`` in the environmen
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
@@ -82,6 +83,8 @@ def serve(
             )
             if ready is not None:
                 ready.set()
+            gc.collect()
+            gc.freeze()  # the long-lived state stays out of every later collection
             exo.run(stop)
         finally:
             exo.close()

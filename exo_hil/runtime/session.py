@@ -19,6 +19,7 @@ result's exit code says why.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -549,6 +550,11 @@ class Session:
         self.clock.start()
         try:
             self._startup()
+            # everything allocated so far (libraries, the plant, the codec) lives for
+            # the whole session: out of the collector's sight, so that no full
+            # collection of it lands inside a 1 ms cycle
+            gc.collect()
+            gc.freeze()
             self._move_to_start()
             self.clock.start()
             self._run_trajectory()
@@ -559,6 +565,7 @@ class Session:
         except ExoHilError as err:
             self._fail(err)
         finally:
+            gc.unfreeze()
             self.result.wall_s = time.perf_counter() - start
         self._summarise()
         self._read_drive_counters()
