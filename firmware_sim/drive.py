@@ -18,6 +18,12 @@ and then to ``u_base ± rate_limit·T``; otherwise 0, reached at once (``stop_mo
 STO: DISABLED, READY and FAULT) or at the rate limit (SS1, and always in QUICK_STOP).
 :meth:`commit` hands ``u`` (quantized, minus the gearbox friction) to the plant and
 counts the clamps; :meth:`end_interval` makes it the new ``u_base``.
+
+Per SYNC the exoskeleton calls :meth:`Drive.on_sync`: :meth:`~Drive.sample`,
+:meth:`~Drive.latch` and :meth:`~Drive.status` written out in one method (it runs
+5 times per control period; ``tests/firmware/test_drive_on_sync.py`` holds it equal
+to the three calls). The per-cycle code reads the settings it needs from plain slots,
+refreshed whenever :attr:`Drive.settings` or :attr:`Drive.window` is assigned.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import random
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from exo_hil.can._fastpath import compile_constructor
 from exo_hil.can.messages import (
     ControlWord,
     DriveState,
@@ -49,6 +56,19 @@ STO, SS1 = 0, 1
 _DISABLED, _READY, _ENABLED, _QUICK_STOP, _FAULT = (int(s) for s in DriveState)
 _STATES = tuple(DriveState)
 _EPS_S = 1e-9  # time comparisons on a float clock
+_tanh = math.tanh
+_CW_DISABLE, _CW_READY, _CW_ENABLE, _CW_QUICK_STOP, _CW_FAULT_RESET = (
+    int(c)
+    for c in (
+        ControlWord.DISABLE,
+        ControlWord.READY,
+        ControlWord.ENABLE,
+        ControlWord.QUICK_STOP,
+        ControlWord.FAULT_RESET,
+    )
+)
+#: ``DriveStatus(...)`` without the frozen dataclass's per-field ``__setattr__``
+_new_status = compile_constructor(DriveStatus)
 
 
 @dataclass(frozen=True)
@@ -183,14 +203,20 @@ class Drive:
     __slots__ = (
         "_amp_flag",
         "_base",
+        "_burst",
         "_cmd_counter",
         "_ctr",
         "_defects",
         "_encoder",
         "_faults",
         "_fb",
+        "_friction_b",
+        "_friction_c",
+        "_friction_eps",
+        "_hb_period_s",
         "_last_estop_s",
         "_last_valid_s",
+        "_lim",
         "_next_hb_s",
         "_no_amp",
         "_no_estop",
@@ -200,15 +226,29 @@ class Drive:
         "_pending",
         "_pending_counter",
         "_pos",
+        "_pos_max",
+        "_pos_min",
+        "_range_check",
         "_rate_flag",
         "_receipt",
+        "_res",
+        "_settings",
         "_state",
         "_state_before_fault",
         "_step_nm",
+        "_sto",
         "_target",
         "_target_counter",
         "_u",
         "_vel",
+        "_vel_lim",
+        "_w_hi",
+        "_w_lo",
+        "_w_span",
+        "_w_tm",
+        "_w_vm",
+        "_watchdog_s",
+        "_window",
         "applied_torque_nm",
         "clamps_amplitude",
         "clamps_rate",
@@ -221,8 +261,6 @@ class Drive:
         "rejects",
         "resets_refused",
         "rng",
-        "settings",
-        "window",
     )
 
     def __init__(
@@ -279,10 +317,48 @@ class Drive:
         self._apply_settings()
 
     # -- settings -------------------------------------------------------------------
-    def _apply_settings(self) -> None:
-        s = self.settings
+    @property
+    def settings(self) -> DriveSettings:
+        """The drive's settings (assigning them takes effect at once, the encoder is
+        rebuilt only by a parameter write)."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, s: DriveSettings) -> None:
+        self._settings = s
+        # the scalars the per-cycle code reads, as plain slots
         self._step_nm = s.rate_limit_nm_s * self.period_s
         self._receipt = s.apply_at == "receipt"
+        self._lim = s.torque_limit_nm
+        self._sto = s.stop_mode == STO
+        self._watchdog_s = s.watchdog_timeout_s + _EPS_S
+        self._hb_period_s = s.heartbeat_period_s
+        self._range_check = s.range_check
+        self._pos_min = s.position_min_rad
+        self._pos_max = s.position_max_rad
+        self._vel_lim = s.velocity_limit_rad_s
+        self._res = s.torque_resolution_nm
+        self._friction_c = s.friction_coulomb_nm
+        self._friction_eps = s.friction_smoothing_rad_s
+        self._friction_b = s.friction_viscous_nm_s
+        self._burst = s.e2e_error_burst
+
+    @property
+    def window(self) -> StatusWindow:
+        """Range of the status frame's signals."""
+        return self._window
+
+    @window.setter
+    def window(self, w: StatusWindow) -> None:
+        self._window = w
+        self._w_lo = w.position_lo_rad
+        self._w_hi = w.position_hi_rad
+        self._w_span = w.position_hi_rad - w.position_lo_rad
+        self._w_vm = w.velocity_max_rad_s
+        self._w_tm = w.torque_max_nm
+
+    def _apply_settings(self) -> None:
+        s = self._settings
         self._encoder = Encoder(
             s.encoder_cpr,
             self.period_s,
@@ -326,25 +402,23 @@ class Drive:
         """Power-on: send the boot-up heartbeat and start the heartbeat schedule."""
         self._last_valid_s = now_s
         self.send_heartbeat()
-        self._next_hb_s = now_s + self.settings.heartbeat_period_s
+        self._next_hb_s = now_s + self._hb_period_s
 
     # -- the torque law ---------------------------------------------------------------
     def _compute(self) -> None:
-        s = self.settings
         st = self._state
-        target = self._target
         amp = rate = False
-        if st == _ENABLED and target is not None:
-            u = target
+        if st == _ENABLED and self._target is not None:
+            u = self._target
             if not self._no_amp:
-                lim = s.torque_limit_nm
+                lim = self._lim
                 if u > lim:
                     u, amp = lim, True
                 elif u < -lim:
                     u, amp = -lim, True
         else:
             u = 0.0
-            if st != _QUICK_STOP and s.stop_mode == STO:
+            if st != _QUICK_STOP and self._sto:
                 self._u = 0.0
                 self._amp_flag = self._rate_flag = False
                 return
@@ -357,9 +431,11 @@ class Drive:
             elif u < base - step - _ROUND_OFF_NM:
                 u, rate = base - step, True
         self._u = u
-        enabled = st == _ENABLED
-        self._amp_flag = amp and enabled
-        self._rate_flag = rate and enabled
+        if st == _ENABLED:
+            self._amp_flag = amp
+            self._rate_flag = rate
+        else:
+            self._amp_flag = self._rate_flag = False
 
     def commit(self, velocity_rad_s: float) -> float:
         """The joint torque for the coming physics interval; counts clamps.
@@ -371,22 +447,20 @@ class Drive:
             self.clamps_amplitude += 1
         if self._rate_flag:
             self.clamps_rate += 1
-        u = self._u
-        self.applied_torque_nm = u
-        s = self.settings
-        res = s.torque_resolution_nm
+        u = self.applied_torque_nm = self._u
+        res = self._res
         if res > 0.0:
             q = round(u / res) * res
-            lim = s.torque_limit_nm
+            lim = self._lim
             if q > lim and u <= lim:
                 q -= res
             elif q < -lim and u >= -lim:
                 q += res
             u = q
-        c = s.friction_coulomb_nm
+        c = self._friction_c
         if c > 0.0:
-            u -= c * math.tanh(velocity_rad_s / s.friction_smoothing_rad_s)
-        return u - s.friction_viscous_nm_s * velocity_rad_s
+            u -= c * _tanh(velocity_rad_s / self._friction_eps)
+        return u - self._friction_b * velocity_rad_s
 
     def end_interval(self, recompute: bool = True) -> None:
         """The committed torque becomes the base of the next interval's slew limit.
@@ -404,10 +478,19 @@ class Drive:
         self.commands += 1
         self._last_valid_s = now_s
         self.e2e_consecutive = 0
-        cw = int(sp.control)
+        cw = sp.control
         st = self._state
+        if st == _ENABLED and cw == _CW_ENABLE:  # the steady state, first
+            if self._receipt:
+                self._target = sp.torque_nm
+                self._target_counter = counter
+                self._compute()
+            else:
+                self._pending = sp.torque_nm
+                self._pending_counter = counter
+            return
         if st == _FAULT:
-            if cw == ControlWord.FAULT_RESET:
+            if cw == _CW_FAULT_RESET:
                 if self._cause_gone(now_s, resetting=True):
                     self._faults = 0
                     self._fb = FaultBits.NONE
@@ -417,12 +500,12 @@ class Drive:
                 else:
                     self.resets_refused += 1
             return
-        if cw == ControlWord.DISABLE:
+        if cw == _CW_DISABLE:
             self._set_state(_DISABLED)
-        elif cw == ControlWord.READY:
+        elif cw == _CW_READY:
             if st in (_DISABLED, _ENABLED):
                 self._set_state(_READY)
-        elif cw == ControlWord.ENABLE:
+        elif cw == _CW_ENABLE:
             if st == _READY or (st == _QUICK_STOP and self._u == 0.0 and self._base == 0.0):
                 self._set_state(_ENABLED)
             if self._state == _ENABLED:
@@ -433,7 +516,7 @@ class Drive:
                 else:
                     self._pending = sp.torque_nm
                     self._pending_counter = counter
-        elif cw == ControlWord.QUICK_STOP:
+        elif cw == _CW_QUICK_STOP:
             if st == _ENABLED:
                 self._set_state(_QUICK_STOP)
             elif st == _READY:
@@ -450,7 +533,7 @@ class Drive:
         """A frame addressed to this drive failed a check (``reason``: crc, counter, …)."""
         self.rejects[reason] = self.rejects.get(reason, 0) + 1
         self.e2e_consecutive += 1
-        burst = self.settings.e2e_error_burst
+        burst = self._burst
         if burst and self.e2e_consecutive >= burst:
             self._fault(FaultBits.E2E, now_s)
 
@@ -479,11 +562,11 @@ class Drive:
 
     def _cause_gone(self, now_s: float, *, resetting: bool) -> bool:
         f = self._faults
-        s = self.settings
+        s = self._settings
         if (
             f & FaultBits.WATCHDOG
             and not resetting
-            and now_s - self._last_valid_s > s.watchdog_timeout_s + _EPS_S
+            and now_s - self._last_valid_s > self._watchdog_s
         ):
             return False
         if f & FaultBits.ESTOP and not now_s > self._last_estop_s:
@@ -501,19 +584,22 @@ class Drive:
 
     def tick(self, now_s: float) -> None:
         """Time passes: command watchdog and heartbeat (call at least every period)."""
-        s = self.settings
         if (
             self._state == _ENABLED
-            and now_s - self._last_valid_s > s.watchdog_timeout_s + _EPS_S
+            and now_s - self._last_valid_s > self._watchdog_s
             and not self._no_watchdog
         ):
             self._fault(FaultBits.WATCHDOG, now_s)
         if now_s >= self._next_hb_s - _EPS_S:
-            self.send_heartbeat()
-            nxt = self._next_hb_s + s.heartbeat_period_s
-            self._next_hb_s = nxt if nxt > now_s else now_s + s.heartbeat_period_s
+            self._heartbeat_due(now_s)
         if self._state == _FAULT and self._no_latch:
             self._auto_clear(now_s)
+
+    def _heartbeat_due(self, now_s: float) -> None:
+        self.send_heartbeat()
+        period = self._hb_period_s
+        nxt = self._next_hb_s + period
+        self._next_hb_s = nxt if nxt > now_s else now_s + period
 
     def _auto_clear(self, now_s: float) -> None:
         # Defect fault_latch_off: the fault forgets itself once its cause is gone.
@@ -532,12 +618,10 @@ class Drive:
 
     def sample(self, q_true_rad: float, now_s: float) -> None:
         """Sample the encoder at ``now_s`` (the SYNC instant); limit checks; watchdog."""
-        pos, vel = self._encoder.sample(q_true_rad)
-        self._pos, self._vel = pos, vel
-        s = self.settings
-        if s.range_check and not s.position_min_rad <= pos <= s.position_max_rad:
+        pos, vel = self._pos, self._vel = self._encoder.sample(q_true_rad)
+        if self._range_check and not self._pos_min <= pos <= self._pos_max:
             self._fault(FaultBits.POSITION_LIMIT, now_s)
-        if abs(vel) > s.velocity_limit_rad_s:
+        if abs(vel) > self._vel_lim:
             self._fault(FaultBits.OVER_SPEED, now_s)
         self.tick(now_s)
 
@@ -552,23 +636,24 @@ class Drive:
 
     def status(self) -> DriveStatus:
         """The status frame of this SYNC (position/velocity sampled, torque in effect)."""
-        w = self.window
         pos = self._pos
-        lo, hi = w.position_lo_rad, w.position_hi_rad
-        if not lo <= pos < hi:
-            pos = lo + (pos - lo) % (hi - lo)
+        lo = self._w_lo
+        if not lo <= pos < self._w_hi:
+            pos = lo + (pos - lo) % self._w_span
         vel = self._vel
-        vm = w.velocity_max_rad_s
+        vm = self._w_vm
         vel = vm if vel > vm else -vm if vel < -vm else vel
         # "sync": the torque just latched, in effect until the next SYNC. "receipt": a
         # command may still change the coming interval's torque after this frame, so
         # report what was applied over the interval that just ended (the truth the
         # master's estimator needs, and a sequence whose steps are the real slew)
         u = self._base if self._receipt else self._u
-        tm = w.torque_max_nm
+        tm = self._w_tm
         u = tm if u > tm else -tm if u < -tm else u
         c = self._ctr
-        msg = DriveStatus(
+        n = c[0]
+        c[0] = (n + 1) % c[4]
+        return _new_status(
             self.node,
             pos,
             vel,
@@ -576,10 +661,84 @@ class Drive:
             _STATES[self._state],
             self._fb,
             self._cmd_counter,
-            c[0],
+            n,
         )
-        c[0] = (c[0] + 1) % c[4]
-        return msg
+
+    def on_sync(self, q_true_rad: float, now_s: float) -> DriveStatus:
+        """SYNC in one call: :meth:`sample`, :meth:`latch`, then :meth:`status`.
+
+        The three steps in line (what the exoskeleton does per drive and cycle; a test
+        holds it equal to the separate calls). Messages queued on the way (heartbeat,
+        emergency) are in :attr:`outbox`.
+        """
+        # sample
+        pos, vel = self._pos, self._vel = self._encoder.sample(q_true_rad)
+        if self._range_check and not self._pos_min <= pos <= self._pos_max:
+            self._fault(FaultBits.POSITION_LIMIT, now_s)
+        if abs(vel) > self._vel_lim:
+            self._fault(FaultBits.OVER_SPEED, now_s)
+        st = self._state
+        if (
+            st == _ENABLED
+            and now_s - self._last_valid_s > self._watchdog_s
+            and not self._no_watchdog
+        ):
+            self._fault(FaultBits.WATCHDOG, now_s)
+            st = self._state
+        if now_s >= self._next_hb_s - _EPS_S:
+            self._heartbeat_due(now_s)
+        if st == _FAULT and self._no_latch:
+            self._auto_clear(now_s)
+            st = self._state
+        # latch, and _compute() for the steady state (ENABLED with a target, both
+        # limits on); anything else through _compute()
+        target = self._pending
+        if target is not None:
+            self._target = target
+            self._target_counter = self._pending_counter
+            self._pending = None
+        else:
+            target = self._target
+        self._cmd_counter = self._target_counter
+        if st == _ENABLED and target is not None and not (self._no_amp or self._no_slew):
+            amp = rate = False
+            lim = self._lim
+            if target > lim:
+                target, amp = lim, True
+            elif target < -lim:
+                target, amp = -lim, True
+            base, step = self._base, self._step_nm
+            if target > base + step + _ROUND_OFF_NM:
+                target, rate = base + step, True
+            elif target < base - step - _ROUND_OFF_NM:
+                target, rate = base - step, True
+            self._u = target
+            self._amp_flag = amp
+            self._rate_flag = rate
+        else:
+            self._compute()
+        # status
+        lo = self._w_lo
+        if not lo <= pos < self._w_hi:
+            pos = lo + (pos - lo) % self._w_span
+        vm = self._w_vm
+        vel = vm if vel > vm else -vm if vel < -vm else vel
+        u = self._base if self._receipt else self._u
+        tm = self._w_tm
+        u = tm if u > tm else -tm if u < -tm else u
+        c = self._ctr
+        n = c[0]
+        c[0] = (n + 1) % c[4]
+        return _new_status(
+            self.node,
+            pos,
+            vel,
+            u,
+            _STATES[self._state],
+            self._fb,
+            self._cmd_counter,
+            n,
+        )
 
     # -- parameters -------------------------------------------------------------------
     def read_param(self, param: Param) -> float:

@@ -7,6 +7,7 @@ import random
 from collections import deque
 
 _TWO_PI = 2.0 * math.pi
+_floor = math.floor
 
 
 class Encoder:
@@ -48,7 +49,10 @@ class Encoder:
         self._alpha = 1.0 if filter_hz <= 0 else 1.0 - math.exp(-_TWO_PI * filter_hz * period_s)
         self._noise = noise_counts
         self._gauss = (rng or random.Random(0)).gauss
-        self._buf: deque[float] = deque(maxlen=latency_samples + 1)
+        # the delay line; None without latency (the sample is reported at once)
+        self._buf: deque[float] | None = (
+            deque(maxlen=latency_samples + 1) if latency_samples > 0 else None
+        )
         self._prev: float | None = None
         self._v = 0.0
 
@@ -57,12 +61,15 @@ class Encoder:
         x = q_rad * self._scale
         if self._noise > 0.0:
             x += self._gauss(0.0, self._noise)
+        p = _floor(x + 0.5) * self._to_rad
         buf = self._buf
-        buf.append(math.floor(x + 0.5) * self._to_rad)
-        p = buf[0]
+        if buf is not None:
+            buf.append(p)
+            p = buf[0]
         prev = self._prev
-        if prev is not None:
-            v = self._v
-            self._v = v + self._alpha * ((p - prev) / self.period_s - v)
         self._prev = p
-        return p, self._v
+        if prev is None:
+            return p, self._v
+        v = self._v
+        v = self._v = v + self._alpha * ((p - prev) / self.period_s - v)
+        return p, v

@@ -31,7 +31,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from typing import Any, cast
 
 import can
 
@@ -150,12 +150,14 @@ class VirtualExoskeleton:
         self.codec = codec
         self.cfg = cfg
         self.clock = clock
+        self._realtime = clock == "realtime"
         self.seed = seed
         self._now_wall = time_source
         self.period_s = cfg.timing.period_s
         n = cfg.robot.n
         self.n = n
         self.defects = parse_defects([*cfg.drives.defects, *defects], environ)
+        self._e2e_off = bool(self.defects & Defect.E2E_CHECK_OFF)
         dp = cfg.drives
         range_check = dp.range_check == "on" or (
             dp.range_check == "auto" and cfg.plant.model == "realistic"
@@ -174,6 +176,9 @@ class VirtualExoskeleton:
         )
         self._by_node = {d.node: d for d in self.drives}
         self.receipt = dp.apply_at == "receipt"
+        # the drives recompute their torque at the end of an interval unless a latch
+        # follows before the next commit anyway (lockstep, apply_at "sync")
+        self._recompute = self.receipt or self._realtime
         self.plant = Plant(cfg.plant, n, period_s=self.period_s, q0=cfg.plant.initial_pose_rad)
         self.patient = Patient(cfg.patient, n, period_s=self.period_s, seed=seed + 7919)
         self._patient_on = self.patient.active
@@ -247,14 +252,15 @@ class VirtualExoskeleton:
         :meth:`run` advance the physics.
         """
         self._handle(frame)
-        return self._encode()
+        return self._encode() if self._tx else []
 
     def _encode(self) -> list[can.Message]:
         out: list[can.Message] = []
         enc = self.codec.encode
-        for m in self._tx:
+        tx = self._tx
+        for m in tx:
             out += enc(m)
-        self._tx.clear()
+        tx.clear()
         self.frames_out += len(out)
         return out
 
@@ -283,7 +289,7 @@ class VirtualExoskeleton:
         try:
             msg = self.codec.decode(frame)
         except CrcError as err:
-            if not self.defects & Defect.E2E_CHECK_OFF:
+            if not self._e2e_off:
                 self._reject(frame, err)
                 return
             fixed = self._decode_ignoring_crc(frame)
@@ -294,19 +300,23 @@ class VirtualExoskeleton:
             self._reject(frame, err)
             return
         typ = type(msg)
-        if typ is Sync:
-            self._on_sync()
-        elif typ is TorqueCommand:
-            assert isinstance(msg, TorqueCommand)
-            if not self._counter_ok(frame, msg.counter):
-                return
+        if typ is TorqueCommand:
+            cmd = cast(TorqueCommand, msg)
+            ctr = cmd.counter
+            try:
+                self._monitor.check(frame.arbitration_id, ctr)
+            except CounterError as err:
+                if not self._e2e_off:
+                    self._reject(frame, err)
+                    return
             now = self._t
             by_node = self._by_node
-            ctr = msg.counter
-            for sp in msg.setpoints:
+            for sp in cmd.setpoints:
                 d = by_node.get(sp.node)
                 if d is not None:
                     d.on_command(sp, ctr, now)
+        elif typ is Sync:
+            self._on_sync()
         elif typ is EStop:
             _log.info("EStop received (%s): safe stop on every drive", msg)
             for d in self.drives:
@@ -342,7 +352,7 @@ class VirtualExoskeleton:
         try:
             self._monitor.check(frame.arbitration_id, counter)
         except CounterError as err:
-            if self.defects & Defect.E2E_CHECK_OFF:
+            if self._e2e_off:
                 return True
             self._reject(frame, err)
             return False
@@ -362,7 +372,7 @@ class VirtualExoskeleton:
     # -- the cycle --------------------------------------------------------------------
     def _on_sync(self) -> None:
         wall = self._last_activity = self._now_wall()
-        realtime = self.clock == "realtime"
+        realtime = self._realtime
         if realtime:
             self._next_free_wall = wall + _SYNC_LOSS_PERIODS * self.period_s
         if self.receipt:
@@ -384,28 +394,26 @@ class VirtualExoskeleton:
         self.cycles += 1
 
     def _sample_and_report(self, now: float) -> None:
-        q = self.plant.q
         tx = self._tx
-        for i, d in enumerate(self.drives):
-            d.sample(q[i], now)
-            d.latch()
+        for d, q in zip(self.drives, self.plant.q, strict=True):
+            st = d.on_sync(q, now)
             if d.outbox:
                 tx += d.outbox
                 d.outbox.clear()
-            tx.append(d.status())
+            tx.append(st)
 
     def _advance(self) -> None:
         """Run the physics for one more period under the torques in effect."""
-        t_start = self.ticks * self.period_s
         plant = self.plant
         dq = plant.dq
         drives = self.drives
-        torques = [d.commit(dq[i]) for i, d in enumerate(drives)]
+        torques = [d.commit(v) for d, v in zip(drives, dq, strict=True)]
         if self._patient_on:
+            t_start = self.ticks * self.period_s
             extra = self.patient.torques(t_start, plant.q, dq)
             torques = [a + b for a, b in zip(torques, extra, strict=True)]
         plant.step(torques)
-        recompute = self.receipt or self.clock == "realtime"
+        recompute = self._recompute
         for d in drives:
             d.end_interval(recompute)
         self.ticks += 1

@@ -35,6 +35,8 @@ class Patient:
         "_gauss",
         "_k",
         "_n",
+        "_payload_from_s",
+        "_payload_nm",
         "_rest",
         "_s",
         "_thr",
@@ -57,6 +59,8 @@ class Patient:
         self._effort = [0.0] * n
         self._gauss = random.Random(seed).gauss
         self.payload_index = params.payload_joint - 1
+        self._payload_nm = params.payload_nm
+        self._payload_from_s = params.payload_start_s - 1e-12
 
     @property
     def active(self) -> bool:
@@ -66,23 +70,23 @@ class Patient:
 
     def torques(self, t_s: float, q: list[float], dq: list[float]) -> list[float]:
         """Patient torques at time ``t_s`` for the state (q, dq); advances the effort noise."""
-        n = self._n
-        out = [0.0] * n
         thr = self._thr
         a = self._a
-        for i in range(n):
-            v = dq[i]
-            tau = -self._k[i] * (q[i] - self._rest[i]) - self._d[i] * v
-            s = self._s[i]
+        gauss = self._gauss
+        effort = self._effort
+        out: list[float] = []
+        for i, (qi, v, k, rest, d, s, g) in enumerate(
+            zip(q, dq, self._k, self._rest, self._d, self._s, self._gain, strict=True)
+        ):
+            tau = -k * (qi - rest) - d * v
             if s and abs(v) > thr:
                 tau -= s * (abs(v) - thr) * (1.0 if v > 0 else -1.0)
-            g = self._gain[i]
             if g:
-                e = a * self._effort[i] + g * self._gauss(0.0, 1.0)
-                self._effort[i] = e
+                e = a * effort[i] + g * gauss(0.0, 1.0)
+                effort[i] = e
                 tau += e
-            out[i] = tau
-        p = self.p
-        if p.payload_nm and t_s >= p.payload_start_s - 1e-12 and self.payload_index < n:
-            out[self.payload_index] += p.payload_nm
+            out.append(tau)
+        payload = self._payload_nm
+        if payload and t_s >= self._payload_from_s and self.payload_index < self._n:
+            out[self.payload_index] += payload
         return out

@@ -54,6 +54,28 @@ def _quiet_stdio() -> Iterator[None]:
         os.close(saved[1])
 
 
+_States = Sequence[tuple[Any, ...]]
+
+
+def _unpack_states(states: _States) -> tuple[list[float], list[float]]:
+    """(positions, velocities) of a ``getJointStates`` result."""
+    return [s[0] for s in states], [s[1] for s in states]
+
+
+def _unpack3(states: _States) -> tuple[list[float], list[float]]:
+    a, b, c = states
+    return [a[0], b[0], c[0]], [a[1], b[1], c[1]]
+
+
+def _unpack5(states: _States) -> tuple[list[float], list[float]]:
+    a, b, c, d, e = states
+    return [a[0], b[0], c[0], d[0], e[0]], [a[1], b[1], c[1], d[1], e[1]]
+
+
+#: straight-line unpacking for the model's joint counts (a third cheaper than loops)
+_UNPACK = {3: _unpack3, 5: _unpack5}
+
+
 class PlantError(FirmwareError, RuntimeError):
     """The physics engine could not load or step the model."""
 
@@ -122,6 +144,7 @@ class Plant:
             pybullet.disconnect(self._client)
             raise
         self._joints = list(range(n_joints))
+        self._unpack = _UNPACK.get(n_joints, _unpack_states)
         self._substeps = params.substeps
         self._torque_mode = pybullet.TORQUE_CONTROL
         self.time_s = 0.0
@@ -185,21 +208,20 @@ class Plant:
 
     def _read(self) -> None:
         states = self._pb.getJointStates(self._body, self._joints, physicsClientId=self._client)
-        self.q = [s[0] for s in states]
-        self.dq = [s[1] for s in states]
+        self.q, self.dq = self._unpack(states)
 
     def step(self, torques_nm: Sequence[float]) -> None:
         """Advance one control period with the joint torques held; refresh q, dq."""
-        pb, cid, body = self._pb, self._client, self._body
+        # Three pybullet calls per period (set and step per substep, one read of q and
+        # dq together); physicsClientId positional where pybullet takes it so (cheaper
+        # than keyword parsing). ``forces`` is a keyword: positional None is refused.
+        pb, cid, body, joints = self._pb, self._client, self._body, self._joints
+        control, mode = pb.setJointMotorControlArray, self._torque_mode
         for _ in range(self._substeps):
-            pb.setJointMotorControlArray(
-                body, self._joints, self._torque_mode, forces=torques_nm, physicsClientId=cid
-            )
-            pb.stepSimulation(physicsClientId=cid)
+            control(body, joints, mode, forces=torques_nm, physicsClientId=cid)
+            pb.stepSimulation(cid)
         self.time_s += self.period_s
-        states = pb.getJointStates(body, self._joints, physicsClientId=cid)
-        self.q = q = [s[0] for s in states]
-        self.dq = dq = [s[1] for s in states]
+        self.q, self.dq = q, dq = self._unpack(pb.getJointStates(body, joints, cid))
         if not math.isfinite(q[0] + dq[0]):
             raise PlantError(f"the simulation diverged at t = {self.time_s:.3f} s")
 

@@ -1,24 +1,33 @@
 """Benchmark: µs per lockstep cycle of the virtual exoskeleton alone (no bus).
 
-One cycle = one TorqueCommand frame and one SYNC frame handed in directly
-(``VirtualExoskeleton.process``): decode + E2E checks, 5 drive state machines,
-physics, patient, and the encoding of 5 status frames. Frames are pre-encoded, so
-the master's work is not counted.
+Rows (median and p99 over every cycle of every repeat):
 
-Compared, in the same run, against a naive baseline doing the same work the
-obvious way: cantools ``encode(strict=True)`` / ``decode`` for every frame (CRC by
-hand), one ``getJointState`` call per joint, one ``setJointMotorControl2`` call
-per joint, numpy per drive.
+- ``plant step``: :meth:`Plant.step` alone (set torques, step, read q and dq)
+  under a varying torque sequence; target <= 60 µs.
+- ``firmware cycle``: frames in -> frames out. One TorqueCommand frame and one
+  SYNC frame handed in directly (``VirtualExoskeleton.process``): decode + E2E
+  checks, the drive state machines (command, encoder sample, limits, watchdog,
+  latch, status), friction and quantization, patient, physics, and the encoding of
+  the status frames. Frames are pre-encoded, so the master's work is not counted;
+  target <= 120 µs for 5 joints.
+- ``... without codec``: the same with decoding looked up and encoding skipped.
+- ``naive baseline``: the same work done the obvious way, measured in the same run:
+  cantools ``encode(strict=True)`` / ``decode`` for every frame (CRC by hand), one
+  ``getJointState`` call per joint, one ``setJointMotorControl2`` call per joint,
+  numpy per drive.
 
-Also printed: the shares (codec encode/decode alone, physics alone) so a reader can
-see where the time goes. Prints numbers; asserts nothing::
+The machine is shared and noisy: ``--repeat`` runs every row that many times,
+interleaved, and the spread of the per-repeat medians is printed. Also printed:
+the shares (codec encode/decode alone, physics alone) so a reader can see where the
+time goes. Prints numbers; asserts nothing::
 
-    .venv/bin/python tools/bench_plant.py [--cycles 5000] [--config example3]
+    .venv/bin/python tools/bench_plant.py [--cycles 5000] [--config example3] [--repeat 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from collections.abc import Callable
@@ -57,30 +66,55 @@ def _frames(
     return out
 
 
+_WARMUP = 100  # cycles left out of the statistics
+
+
 def _median_us(samples: list[float]) -> tuple[float, float]:
     s = sorted(samples)
     return statistics.median(s) * 1e6, s[int(0.99 * (len(s) - 1))] * 1e6
 
 
-def bench_exo(config: str, cycles: int) -> tuple[float, float]:
-    """Median and p99 µs per cycle of the virtual exoskeleton."""
+def bench_plant_step(config: str, cycles: int) -> list[float]:
+    """Seconds per :meth:`Plant.step` under a varying torque sequence (after warm-up)."""
+    cfg = load_config(config)
+    n = cfg.robot.n
+    plant = Plant(cfg.plant, n, period_s=cfg.timing.period_s)
+    sequence = [
+        [0.3 * math.sin(0.002 * k + 0.5 * i) for i in range(n)] for k in range(cycles + _WARMUP)
+    ]
+    times = []
+    clock = time.perf_counter
+    step = plant.step
+    for torques in sequence:
+        t0 = clock()
+        step(torques)
+        times.append(clock() - t0)
+    plant.close()
+    return times[_WARMUP:]
+
+
+def bench_exo(config: str, cycles: int) -> list[float]:
+    """Seconds per firmware cycle (frames in -> frames out) of the virtual exoskeleton."""
     cfg = load_config(config)
     codec = Codec.load(cfg.bus.dbc)
-    exo = VirtualExoskeleton(None, codec, cfg)
+    exo = VirtualExoskeleton(None, codec, cfg, clock="lockstep")
     nodes = cfg.robot.node_ids
     ready = TorqueCommand(0, tuple(TorqueSetpoint(nd, 0.0, ControlWord.READY) for nd in nodes))
     exo.process(codec.encode(ready)[0])
-    frames = _frames(codec, nodes, cycles)[1:]
+    frames = _frames(codec, nodes, cycles + _WARMUP)[1:]
     times = []
     clock = time.perf_counter
     proc = exo.process
+    sent = 0
     for cmd, sync in frames:
         t0 = clock()
         proc(cmd)
-        proc(sync)
+        sent += len(proc(sync))
         times.append(clock() - t0)
     exo.close()
-    return _median_us(times[100:])
+    if sent < len(frames) * len(nodes):
+        raise SystemExit(f"the exoskeleton sent {sent} frames, expected a status per drive")
+    return times[_WARMUP:]
 
 
 class _PreDecoded:
@@ -104,13 +138,13 @@ class _PreDecoded:
         return []
 
 
-def bench_exo_without_codec(config: str, cycles: int) -> tuple[float, float]:
-    """Median and p99 µs per cycle with decoding/encoding taken out."""
+def bench_exo_without_codec(config: str, cycles: int) -> list[float]:
+    """Seconds per firmware cycle with decoding/encoding taken out."""
     cfg = load_config(config)
     codec = Codec.load(cfg.bus.dbc)
     fake = _PreDecoded(codec)
     nodes = cfg.robot.node_ids
-    frames = _frames(codec, nodes, cycles)
+    frames = _frames(codec, nodes, cycles + _WARMUP)
     for cmd, sync in frames:
         fake.decoded[id(cmd)] = codec.decode(cmd)
         fake.decoded[id(sync)] = codec.decode(sync)
@@ -128,10 +162,10 @@ def bench_exo_without_codec(config: str, cycles: int) -> tuple[float, float]:
         exo.process(sync)
         times.append(clock() - t0)
     exo.close()
-    return _median_us(times[100:])
+    return times[_WARMUP:]
 
 
-def bench_naive(config: str, cycles: int) -> tuple[float, float]:
+def bench_naive(config: str, cycles: int) -> list[float]:
     """The same cycle done naively (cantools strict, per-joint pybullet calls, numpy)."""
     import pybullet as pb
 
@@ -141,7 +175,7 @@ def bench_naive(config: str, cycles: int) -> tuple[float, float]:
     plant = Plant(cfg.plant, cfg.robot.n, period_s=cfg.timing.period_s)
     body, cid = plant._body, plant._client
     n = cfg.robot.n
-    frames = _frames(codec, cfg.robot.node_ids, cycles)
+    frames = _frames(codec, cfg.robot.node_ids, cycles + _WARMUP)
     status_msgs = [
         db.get_message_by_frame_id(codec.frame_id(DriveStatus, nd)) for nd in cfg.robot.node_ids
     ]
@@ -181,7 +215,7 @@ def bench_naive(config: str, cycles: int) -> tuple[float, float]:
         pb.stepSimulation(physicsClientId=cid)
         times.append(clock() - t0)
     plant.close()
-    return _median_us(times[100:])
+    return times[_WARMUP:]
 
 
 def bench_part(fn: Callable[[], object], number: int) -> float:
@@ -195,10 +229,20 @@ def bench_part(fn: Callable[[], object], number: int) -> float:
     return statistics.median(ts) * 1e6
 
 
+#: row label -> (benchmark, target median µs or None)
+ROWS: dict[str, tuple[Callable[[str, int], list[float]], float | None]] = {
+    "plant step": (bench_plant_step, 60.0),
+    "firmware cycle": (bench_exo, 120.0),
+    "... without codec": (bench_exo_without_codec, None),
+    "naive baseline": (bench_naive, None),
+}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=5000)
     parser.add_argument("--config", default="example3")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of every row, interleaved")
     args = parser.parse_args()
     cfg = load_config(args.config)
     codec = Codec.load(cfg.bus.dbc)
@@ -213,18 +257,28 @@ def main() -> None:
         "Plant.step (set+step+read)": bench_part(lambda: plant.step(zeros), 5000),
     }
     plant.close()
-    exo_med, exo_p99 = bench_exo(args.config, args.cycles)
-    bare_med, bare_p99 = bench_exo_without_codec(args.config, args.cycles)
-    naive_med, naive_p99 = bench_naive(args.config, args.cycles)
+    samples: dict[str, list[float]] = {name: [] for name in ROWS}
+    medians: dict[str, list[float]] = {name: [] for name in ROWS}
+    for _ in range(max(1, args.repeat)):
+        for name, (bench, _target) in ROWS.items():
+            times = bench(args.config, args.cycles)
+            samples[name] += times
+            medians[name].append(statistics.median(times) * 1e6)
     print(
-        f"config {cfg.name}: {cfg.robot.n} drives, {args.cycles} lockstep cycles, DBC {cfg.bus.dbc}"
+        f"config {cfg.name}: {cfg.robot.n} drives, {args.cycles} lockstep cycles x "
+        f"{max(1, args.repeat)} repeats, DBC {cfg.bus.dbc}"
     )
     for name, us in parts.items():
         print(f"  part  {name:32s} {us:8.1f} µs")
-    print(f"  virtual exoskeleton   median {exo_med:7.1f} µs   p99 {exo_p99:7.1f} µs per cycle")
-    print(f"  ... without codec     median {bare_med:7.1f} µs   p99 {bare_p99:7.1f} µs per cycle")
-    print(f"  naive baseline        median {naive_med:7.1f} µs   p99 {naive_p99:7.1f} µs per cycle")
-    print(f"  speed-up (median)     {naive_med / exo_med:5.2f}x   target: median <= 60 µs")
+    result: dict[str, float] = {}
+    for name, (_bench, target) in ROWS.items():
+        med, p99 = _median_us(samples[name])
+        result[name] = med
+        spread = f"repeats {min(medians[name]):6.1f}..{max(medians[name]):6.1f}"
+        goal = f"   target: median <= {target:.0f} µs" if target is not None else ""
+        print(f"  {name:20s} median {med:7.1f} µs   p99 {p99:7.1f} µs   ({spread}){goal}")
+    speed_up = result["naive baseline"] / result["firmware cycle"]
+    print(f"  speed-up (median)    {speed_up:5.2f}x firmware cycle vs naive baseline")
 
 
 if __name__ == "__main__":
