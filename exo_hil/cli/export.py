@@ -8,7 +8,7 @@ import can
 import click
 
 from exo_hil.errors import UsageError
-from exo_hil.report.analysis import _frames
+from exo_hil.report.analysis import log_frames
 from exo_hil.report.logfile import read_log
 
 
@@ -34,7 +34,7 @@ def command(log: Path, candump: Path | None, csv: Path | None, channel: str) -> 
     if candump is None and csv is None:
         raise UsageError("export needs --candump OUT.log or --csv OUT.csv")
     session = read_log(log)
-    frames = [msg for _, msg in _frames(session)]
+    frames = [msg for _, msg in log_frames(session)]
     for target in (candump, csv):
         if target is None:
             continue

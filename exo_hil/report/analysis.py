@@ -20,7 +20,7 @@ import tomllib
 from numpy.typing import NDArray
 
 from exo_hil.can.codec import Codec
-from exo_hil.can.messages import DriveStatus, TorqueCommand
+from exo_hil.can.messages import DriveStatus, Message, TorqueCommand
 from exo_hil.config import build_config
 from exo_hil.config.schema import Config
 from exo_hil.errors import ExoHilError, FrameError, LogFileError
@@ -181,8 +181,13 @@ def _series(log: SessionLog, n: int) -> Series:
     )
 
 
-def _frames(log: SessionLog) -> list[tuple[str, can.Message]]:
+def log_frames(log: SessionLog) -> list[tuple[str, can.Message]]:
+    """``(direction, frame)`` of every ``/can`` record, as python-can messages."""
+    cached = log.cache.get("frames")
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
     out = []
+    b64 = base64.b64decode
     for t_ns, rec in log.messages("/can"):
         msg = can.Message(
             timestamp=t_ns * 1e-9,
@@ -191,10 +196,31 @@ def _frames(log: SessionLog) -> list[tuple[str, can.Message]]:
             is_fd=bool(rec.get("fd", False)),
             bitrate_switch=bool(rec.get("brs", False)),
             is_error_frame=bool(rec.get("error", False)),
-            data=base64.b64decode(rec["data"]),
+            data=b64(rec["data"]),
             is_rx=rec.get("dir") == "rx",
         )
         out.append((str(rec.get("dir", "rx")), msg))
+    log.cache["frames"] = out
+    return out
+
+
+def decoded_frames(log: SessionLog, codec: Codec) -> list[tuple[str, Message | None]]:
+    """``(direction, message)`` of every ``/can`` frame, None where it does not decode.
+
+    Decoded once per log (the limits audit and other readers share the result).
+    """
+    cached = log.cache.get("decoded_frames")
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    out: list[tuple[str, Message | None]] = []
+    decode = codec.decode
+    for direction, frame in log_frames(log):
+        try:
+            msg: Message | None = decode(frame)
+        except FrameError:
+            msg = None
+        out.append((direction, msg))
+    log.cache["decoded_frames"] = out
     return out
 
 
@@ -207,13 +233,11 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
     index = {node: i for i, node in enumerate(nodes)}
     commanded: list[list[float]] = [[] for _ in nodes]
     applied: list[list[float]] = [[] for _ in nodes]
-    frames = _frames(log)
+    frames = decoded_frames(log, codec)
     undecodable = 0
     n_cmd = n_status = 0
-    for direction, frame in frames:
-        try:
-            msg = codec.decode(frame)
-        except FrameError:
+    for direction, msg in frames:
+        if msg is None:
             undecodable += 1
             continue
         if direction == "tx" and isinstance(msg, TorqueCommand):

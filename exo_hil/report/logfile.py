@@ -55,6 +55,8 @@ class SessionLog:
     attachments: dict[str, bytes] = field(default_factory=dict)
     #: messages per topic that were not a JSON object (skipped)
     undecodable: dict[str, int] = field(default_factory=dict)
+    #: what readers derived from the messages, to share (e.g. the decoded frames)
+    cache: dict[str, Any] = field(default_factory=dict, repr=False)
     _raw: dict[str, list[tuple[int, bytes]]] = field(
         default_factory=lambda: defaultdict(list), repr=False
     )

@@ -6,11 +6,9 @@ recorded frames) and the run's configuration.
 
 from __future__ import annotations
 
-import base64
 import math
 from dataclasses import dataclass
 
-import can
 import numpy as np
 from numpy.typing import NDArray
 
@@ -174,8 +172,7 @@ class SetpointAudit:
 def setpoint_audit(log: SessionLog) -> SetpointAudit:
     """:class:`SetpointAudit` of a session log, decoded with the log's own DBC."""
     from exo_hil.can.messages import ControlWord, TorqueCommand
-    from exo_hil.errors import FrameError
-    from exo_hil.report.analysis import AUDIT_TOL, log_codec, log_config
+    from exo_hil.report.analysis import AUDIT_TOL, decoded_frames, log_codec, log_config
 
     cfg = log_config(log)
     codec = log_codec(log, cfg)
@@ -183,22 +180,8 @@ def setpoint_audit(log: SessionLog) -> SetpointAudit:
     index = {node: i for i, node in enumerate(nodes)}
     enabled: list[list[float]] = [[] for _ in nodes]
     stops = [0] * len(nodes)
-    for t_ns, rec in log.messages("/can"):
-        if rec.get("dir") != "tx":
-            continue
-        frame = can.Message(
-            timestamp=t_ns * 1e-9,
-            arbitration_id=int(rec["id"]),
-            is_extended_id=bool(rec.get("extended", False)),
-            is_fd=bool(rec.get("fd", False)),
-            bitrate_switch=bool(rec.get("brs", False)),
-            data=base64.b64decode(rec["data"]),
-        )
-        try:
-            msg = codec.decode(frame)
-        except FrameError:
-            continue
-        if not isinstance(msg, TorqueCommand):
+    for direction, msg in decoded_frames(log, codec):
+        if direction != "tx" or not isinstance(msg, TorqueCommand):
             continue
         for sp in msg.setpoints:
             i = index.get(sp.node)
