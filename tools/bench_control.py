@@ -19,20 +19,33 @@ that the rows are active): both get identical inputs, and the table gives Hildre
 error against PIQP and its worst constraint violation before projection; and the
 plant's excursions beyond the limits under both envelope settings.
 
-Usage: ``python tools/bench_control.py [--steps N]``
+First, the default session's controller (``configs/example3.toml``: 5 joints,
+Hildreth, input-delay compensation and dead zone on), built as the runtime builds it,
+runs the runtime's per-cycle calls ``update(obs)`` and ``info()`` on drives that apply
+a command one sample late, report it in 1 mN·m and measure velocity with a 17-bit
+encoder. Rows: the hot path, and as baseline in the same run the general path
+(``fast_path = False``) with ``info()`` built from ``last`` as before the hot path
+existed; runs alternate, and the commands of all runs must be bit-identical.
+
+Usage: ``python tools/bench_control.py [--steps N] [--only-default]``
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import math
 import os
 import time
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
+from exo_hil.config import load_config
 from exo_hil.control import FFDLMFACC, Envelope
+from exo_hil.control.protocol import InfoValue, Observation, info_value
+from exo_hil.runtime.controllers import build_controller
 
 T = 0.001
 C_REF = np.array([np.pi / 24, np.pi / 8, np.pi / 12, np.pi / 12, np.pi / 4])
@@ -260,14 +273,164 @@ def hildreth_vs_piqp(n: int, steps: int, with_position: bool) -> dict[str, float
     }
 
 
+class DelayedDrives:
+    """Five inertias (ψ2 = T/J like the exoskeleton's 0.003..0.017) behind CANopen-style
+    drives: a command acts from the next SYNC on, the drive reports it in 1 mN·m, the
+    velocity is a differenced 17-bit encoder through a 250 Hz first-order filter."""
+
+    B = np.array([0.003, 0.004, 0.008, 0.012, 0.017])
+
+    def __init__(self) -> None:
+        n = self.B.shape[0]
+        self.q = np.zeros(n)
+        self.v = np.zeros(n)
+        self.latched = np.zeros(n)
+        self.p_prev = np.zeros(n)
+        self.v_meas = np.zeros(n)
+        self.alpha = 1.0 - math.exp(-2.0 * math.pi * 250.0 * T)
+
+    def measure(self) -> np.ndarray:
+        quantum = 2.0 * math.pi / 131072
+        p = np.floor(self.q / quantum + 0.5) * quantum
+        self.v_meas = self.v_meas + self.alpha * ((p - self.p_prev) / T - self.v_meas)
+        self.p_prev = p
+        return self.v_meas.copy()
+
+    def command(self, u: np.ndarray) -> None:
+        applied, self.latched = self.latched, np.round(u * 1000.0) / 1000.0
+        self.v = self.v + self.B * (applied - 0.05 * self.v)
+        self.q = self.q + T * self.v
+
+
+def info_via_last(ctrl: FFDLMFACC) -> dict[str, InfoValue]:
+    """``info()`` as it was built before the hot path read the buffers: from ``last``."""
+    last = ctrl.last
+    return {
+        "controller": ctrl.name,
+        "backend": last.backend,
+        "qp_status": last.status.value,
+        "qp_iterations": float(last.iterations),
+        "psi1": info_value(last.psi1),
+        "psi2": info_value(last.psi2),
+        "reset_psi1": float(last.reset_psi1),
+        "reset_psi2": float(last.reset_psi2),
+        "theta_unc": info_value(last.theta_unc),
+        "theta_qp": info_value(last.theta_qp),
+        "theta": info_value(last.theta),
+        "active_lower": info_value(last.active_lower.astype(float)),
+        "active_upper": info_value(last.active_upper.astype(float)),
+        "empty_box": info_value(last.empty_box.astype(float)),
+        "box_violation": last.box_violation,
+        "envelope_row_violation": last.envelope_row_violation,
+        "envelope_excess": last.envelope_excess,
+    }
+
+
+def session_cycles(
+    steps: int, hot: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, InfoValue]]:
+    """The default controller's per-cycle calls on :class:`DelayedDrives`.
+
+    Returns update and info times in µs (first 10 % dropped), the commands (bytes
+    compared by the caller) and the last info dict.
+    """
+    ctrl = build_controller(load_config(None))
+    assert isinstance(ctrl, FFDLMFACC) and ctrl.input_delay == 1
+    ctrl.fast_path = hot
+    info: Callable[[], dict[str, InfoValue]] = ctrl.info if hot else partial(info_via_last, ctrl)
+    n = ctrl.n
+    amp, period = C_REF[:n], P_REF[:n]
+    drives = DelayedDrives()
+    zeros = np.zeros(n)
+    t_update = np.empty(steps)
+    t_info = np.empty(steps)
+    commands = np.empty((steps, n))
+    clock = time.perf_counter_ns
+    last: dict[str, InfoValue] = {}
+    gc.disable()
+    try:
+        for s in range(steps):
+            y_ref_next = amp * (1.0 - np.cos(2.0 * np.pi * (s + 1) * T / period))
+            obs = Observation(
+                t_s=s * T,
+                q_rad=drives.q.copy(),
+                dq_rad_s=drives.measure(),
+                u_applied_nm=drives.latched.copy() if s else None,
+                q_ref_rad=zeros,
+                dq_ref_rad_s=zeros,
+                ddq_ref_rad_s2=zeros,
+                dq_ref_next_rad_s=y_ref_next,
+            )
+            t0 = clock()
+            u = ctrl.update(obs)
+            t1 = clock()
+            last = info()
+            t2 = clock()
+            t_update[s] = t1 - t0
+            t_info[s] = t2 - t1
+            commands[s] = u
+            drives.command(u)
+    finally:
+        gc.enable()
+    k = steps // 10
+    return t_update[k:] / 1000.0, t_info[k:] / 1000.0, commands, last
+
+
+def default_session_rows(steps: int) -> None:
+    """Hot vs general path of the default controller, alternating runs (see module doc)."""
+    print(
+        f"Default session controller (configs/example3.toml: 5 joints, hildreth, delay "
+        f"compensation, dead zone), {steps} cycles per run, µs"
+    )
+    header = f"{'path':<34} {'update med':>10} {'p99':>8} {'info med':>9} {'p99':>8}"
+    print(header)
+    print("-" * len(header))
+    times: dict[bool, tuple[list[np.ndarray], list[np.ndarray]]] = {True: ([], []), False: ([], [])}
+    reference: np.ndarray | None = None
+    infos: list[dict[str, InfoValue]] = []
+    for _ in range(2):
+        for hot in (True, False):
+            tu, ti, commands, last = session_cycles(steps, hot)
+            times[hot][0].append(tu)
+            times[hot][1].append(ti)
+            infos.append(last)
+            if reference is None:
+                reference = commands
+            elif commands.tobytes() != reference.tobytes():
+                raise SystemExit("hot and general path commands differ: not bit-identical")
+    if any(i != infos[0] for i in infos):
+        raise SystemExit("hot path info() differs from the one built from `last`")
+    med: dict[bool, tuple[float, float]] = {}
+    for hot, label in (
+        (False, "general path, info() from last"),
+        (True, "hot path, info() from buffers"),
+    ):
+        tu = np.concatenate(times[hot][0])
+        ti = np.concatenate(times[hot][1])
+        med[hot] = (float(np.median(tu)), float(np.median(ti)))
+        print(
+            f"{label:<34} {med[hot][0]:>10.1f} {np.percentile(tu, 99):>8.1f} "
+            f"{med[hot][1]:>9.1f} {np.percentile(ti, 99):>8.1f}"
+        )
+    up, inf = med[False][0] / med[True][0], med[False][1] / med[True][1]
+    print(f"speed-up: update {up:.2f}x, info {inf:.2f}x; commands and info bit-identical")
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5000, help="steps per timing run")
+    parser.add_argument(
+        "--only-default", action="store_true", help="only the default session controller rows"
+    )
     args = parser.parse_args()
     steps = args.steps
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"FFDL-MFACC step time, closed loop, {steps} steps per row (µs; first 10 % dropped)")
     print(f"load average (1, 5, 15 min): {load} on {os.cpu_count()} CPUs")
+    default_session_rows(steps)
+    if args.only_default:
+        return
+    print(f"FFDL-MFACC step time, closed loop, {steps} steps per row (µs; first 10 % dropped)")
     header = (
         f"{'n':>2} {'backend':<22} {'envelope':<10} {'median':>8} {'p95':>8} {'p99':>9} "
         f"{'x naive':>8} {'solves':>7} {'solve med':>9} {'solve p99':>9}"

@@ -8,6 +8,7 @@ differs from its sign in ψ̂k(1) (Decision of spec §2; off-diagonals start at 
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 
 import numpy as np
@@ -124,11 +125,13 @@ class PPJMEstimator:
         self.norm2_sq = self._init_n2
         self.reset1 = False
         self.reset2 = False
+        self.version = 0  # incremented whenever ψ̂ may have changed (update, reset)
         self._update = self.kernel()
 
     def reset(self) -> None:
         """Return to ψ̂k(1)."""
         np.copyto(self._neg_t, self._init_neg)
+        self.version += 1
         self.w[:] = 0.0
         self.norm2_sq = self._init_n2
         self.reset1 = self.reset2 = False
@@ -200,6 +203,14 @@ class PPJMEstimator:
         n = 5. Scalar dot products are (1, m)·(m,) products into a 1-element buffer,
         read with ``item()`` (~0.25 µs cheaper than a 1-D dot returning a numpy
         scalar). The closure stays valid across :meth:`reset` (buffers are reused).
+
+        With a dead zone, whether eq. (23) is frozen this sample (every
+        ``|g_i| <= δ_i``, the usual case once the loop tracks) is decided first, on
+        the list of g; ``||ΔH||²`` and the numpy dead-zone arithmetic run only when
+        some output adapts. The decision is exact: ``max(|g_i| - δ_i, 0)`` is nonzero
+        iff ``|g_i| > δ_i`` (a float difference is positive iff the minuend is
+        larger), and both early exits (frozen, ``ΔH = 0``) leave ψ̂ alone. Every
+        change of ψ̂ increments :attr:`version`.
         """
         n = self.n
         h = self.h
@@ -235,24 +246,36 @@ class PPJMEstimator:
         item = one.item
         dz_on = self._dz_on
         dz = self.dead_zone
+        dz_list: list[float] = dz.tolist()
         g_abs = self._g_abs
+        g_list = g.tolist
+        le = operator.le
+        fabs = abs
 
         def update() -> float:
-            h_row.dot(h, one)
-            hh = item()
-            if hh == 0.0:
-                self.reset1 = self.reset2 = False
-                return self.norm2_sq
-            v.dot(a, g)
             if dz_on:  # dead zone: g_i -> sign(g_i) max(|g_i| - δ_i, 0)
+                v.dot(a, g)
+                if all(map(le, map(fabs, g_list()), dz_list)):
+                    self.reset1 = self.reset2 = False  # inside on every output: frozen
+                    return self.norm2_sq
+                h_row.dot(h, one)
+                hh = item()
+                if hh == 0.0:
+                    self.reset1 = self.reset2 = False
+                    return self.norm2_sq
                 np.abs(g, g_abs)
                 np.subtract(g_abs, dz, g_abs)
                 np.maximum(g_abs, 0.0, out=g_abs)
                 np.sign(g, g)
                 mul(g, g_abs, g)
-                if not g_abs.any():  # inside on every output: eq. (23) frozen
+            else:
+                h_row.dot(h, one)
+                hh = item()
+                if hh == 0.0:
                     self.reset1 = self.reset2 = False
                     return self.norm2_sq
+                v.dot(a, g)
+            self.version += 1
             k[()] = -theta / (zeta + hh)
             mul(g, k, g)
             h_col.dot(g_row, outer)

@@ -31,25 +31,36 @@ Hot path: with the paper's box problem (backend clip/auto, or hildreth, whose
 Algorithm 1 provably ends at the clip there: :func:`~exo_hil.control.qp.
 hildreth_box_sweeps`), or an envelope, and no ``u_applied`` and a non-empty box,
 the step runs as one closure (:mod:`~exo_hil.control._fastpath`) with the same
-arithmetic; other steps take the general path below.
+arithmetic; with ``input_delay`` and the box problem, a second closure
+(:func:`~exo_hil.control._fastpath.make_delay_step`) also takes ``u_applied`` and
+is bit-identical to the general path. Other steps (envelope with a delay, PIQP
+without an envelope, empty boxes) take the general path below. :meth:`FFDLMFACC.info`
+reads the internals straight from the controller's buffers.
 """
 
 from __future__ import annotations
 
 import importlib
 from math import isfinite
+from operator import ge, le, sub
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from exo_hil.control._checks import FloatArray, check_n, per_joint, positive, vector
-from exo_hil.control._fastpath import FastStep, make_box_step, make_rows_step
+from exo_hil.control._fastpath import FastStep, make_box_step, make_delay_step, make_rows_step
 from exo_hil.control.envelope import Envelope, EnvelopeRows
 from exo_hil.control.estimator import PPJMEstimator
 from exo_hil.control.limits import ActuatorLimits, empty_box_increment
-from exo_hil.control.protocol import InfoValue, Observation, info_value
-from exo_hil.control.qp import QPSolver, QPStatus, hildreth_box_sweeps, make_qp_solver
+from exo_hil.control.protocol import InfoValue, Observation
+from exo_hil.control.qp import (
+    QPSolver,
+    QPStatus,
+    hildreth_box_sweeps,
+    hildreth_box_sweeps_list,
+    make_qp_solver,
+)
 from exo_hil.control.step_info import StepInfo
 from exo_hil.errors import ControlError, SolverError
 
@@ -183,6 +194,7 @@ class FFDLMFACC:
         )
         self._hildreth_settings = (int(hildreth_iter_max), float(hildreth_eps0))
         self._fast: FastStep | None = None
+        self._fast_enabled = True
         self._u_init = per_joint(u0, n, "u0 (N·m)")
         self._y_init = per_joint(y0, n, "y0 (rad/s)")
         self._neg_rho_gamma = -self.rho * self.gamma
@@ -221,7 +233,8 @@ class FFDLMFACC:
 
     def _alloc(self) -> None:
         n = self.n
-        self._y_prev = np.zeros(n)
+        self._prev = np.zeros(2 * n)  # [y(s-1); y_d(s)]: one copy updates both
+        self._y_prev = self._prev[:n]
         self._u_m1 = np.zeros(n)  # best-known u(s-1)
         self._shape = (n,)
         est = self.estimator
@@ -244,7 +257,12 @@ class FFDLMFACC:
         d = self.input_delay
         self._du_hist = np.zeros((d, n))  # [Δu(s-1-d) .. Δu(s-2)] at the start of step s
         self._du_cur = np.zeros(n)
-        self._yd_prev = np.zeros(n)  # y_d(s) = the previous y_ref_next
+        self._yd_prev = self._prev[n:]  # y_d(s) = the previous y_ref_next
+        self._inp = np.zeros(3 * n)  # delay hot path: [y | y_d(s+1) | q]
+        self._yt = np.empty(2 * n)  # delay hot path: [ŷ(s+d) | y_d(s+1+d)]
+        self._pa = np.empty(n)
+        self._pb = np.empty(n)
+        self._base = np.empty(n)  # delay hot path: u(s-1) when it is our own command
         self._inv_e = np.zeros(())
         self._th_unc = np.empty(n)
         self._th_qp = np.empty(n)
@@ -282,6 +300,27 @@ class FFDLMFACC:
         self._slack_diag = (np.arange(n, nx), np.arange(n, nx))
         self._g_box = np.zeros((0, nx), order="F")
         self._h_box = np.zeros(0)
+        # info(): ψ̂1, ψ̂2 (row-major) = -(-Ψᵀ blocks)ᵀ, negated into one buffer
+        self._psi_src = est.a[: 2 * n].reshape(2, n, n).transpose(0, 2, 1)
+        self._psi_buf = np.empty((2, n, n))
+        self._psi_flat = self._psi_buf.reshape(-1)
+        self._psi_version = -1
+        self._psi_list: list[float] = []
+        self._lim_lists = (
+            lim.du_min.tolist(),
+            lim.du_max.tolist(),
+            lim.u_min.tolist(),
+            lim.u_max.tolist(),
+        )
+        # info(): with every u(s-1) in (lo_cap, hi_cap) no amplitude limit reaches the
+        # box of eq. (15): it is [Δu_min, Δu_max] (a round-off guard on either side)
+        guard = 1e-9 * (1.0 + float(np.max(np.abs(np.concatenate([lim.u_min, lim.u_max])))))
+        self._flag_consts = (
+            (lim.du_min + _ACTIVE_TOL).tolist(),
+            (lim.du_max - _ACTIVE_TOL).tolist(),
+            max((lim.u_min - lim.du_min).tolist()) + guard,
+            min((lim.u_max - lim.du_max).tolist()) - guard,
+        )
 
     def reset(self) -> None:
         """Return to the initial state: ψ̂k(1), y(1) = y0, u(1) = u(2) = u0."""
@@ -292,6 +331,8 @@ class FFDLMFACC:
         self._steps = 0
         self._status = QPStatus.SOLVED
         self._iters = 0
+        self._lazy_sweeps = False  # (iters, status) = Algorithm 1's count from Θ_unc, Θ_qp
+        self._far_at = -1  # the delay hot path's `_steps` after a step far from U_min/U_max
         self._viol_src: (
             tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, bool] | None
         ) = None
@@ -304,14 +345,37 @@ class FFDLMFACC:
             (self._u_init < lim.u_min).any() or (self._u_init > lim.u_max).any()
         )
         self._fast_last = False
+        self._build_fast()
+
+    def _build_fast(self) -> None:
+        """Pick the hot path of :meth:`step` for this configuration (or none)."""
         rows = self._rows
+        box = self._solver is None or self._box_hildreth
+        self._fast = None
+        if not self._fast_enabled:
+            return
         if self.input_delay:
-            self._fast = None  # the fused hot path has no delay model: general path
-        elif self._solver is None or self._box_hildreth:
+            if box and rows is None:  # with envelope rows the delay runs the general path
+                self._fast = make_delay_step(self, _clip)
+        elif box:
             self._fast = make_box_step(self, _clip)
         elif rows is not None:
             rows_step = make_rows_step(self, _clip)
             self._fast = make_box_step(self, _clip, rows.govern, rows_step, rows.needs_q)
+
+    @property
+    def fast_path(self) -> bool:
+        """Whether :meth:`step` may take the fused hot path (default True).
+
+        False forces the general path on every step (the same results, bit for bit
+        with a delay; for benchmarks and tests). Switching keeps the state.
+        """
+        return self._fast_enabled
+
+    @fast_path.setter
+    def fast_path(self, on: bool) -> None:
+        self._fast_enabled = bool(on)
+        self._build_fast()
 
     @property
     def u_prev(self) -> FloatArray:
@@ -465,6 +529,7 @@ class FFDLMFACC:
         u_m1 = self._u_m1
         lb = self._lb
         ub = self._ub
+        self._lazy_sweeps = False
         np.subtract(lim.u_min, u_m1, out=lb)
         np.maximum(lb, lim.du_min, out=lb)
         np.subtract(lim.u_max, u_m1, out=ub)
@@ -562,17 +627,15 @@ class FFDLMFACC:
             self._P[self._slack_diag] = self._p_slack
         elif self._box_hildreth:
             # Hildreth's Algorithm 1 on the box problem ends exactly at the clip
-            # (qp.hildreth_box_sweeps proves it): take the clip, report its sweeps
+            # (qp.hildreth_box_sweeps proves it): take the clip; its sweep count is
+            # computed from Θ_unc and Θ_qp when `last` or info() asks
             th = self._th
             np.maximum(self._th_unc, lb, out=th)
             np.minimum(th, ub, out=th)
             np.copyto(self._th_qp, th)
-            self._iters, self._status = hildreth_box_sweeps(
-                self._th_unc, th, *self._hildreth_settings
-            )
+            self._lazy_sweeps = True
             self._backend_used = self._solver.name
-            self._x_clip[:n] = th
-            self._viol_src = (self._x_clip, lb, ub, self._g_box, self._h_box, False)
+            self._viol_src = None  # the clip lies in the box (lb <= ub): no violation
             return
         else:
             G, hv = self._g_box, self._h_box
@@ -599,6 +662,19 @@ class FFDLMFACC:
         # next step): no reductions in the control step
         self._viol_src = (x, lb, ub, G, hv, rows is not None)
 
+    def _outcome(self, ok: bool, th: FloatArray) -> tuple[str, bool, QPStatus, int]:
+        """(backend, theta_qp is Θ*, status, iterations) of the last step; ``th`` = Θ*(s)."""
+        if self._fast_last and ok:  # the box/envelope hot path without a delay
+            status, iters = QPStatus.SOLVED, 0
+            if self._box_hildreth:  # Algorithm 1's own count on this box problem
+                iters, status = hildreth_box_sweeps(self._th_unc, th, *self._hildreth_settings)
+            return self.backend, True, status, iters
+        backend = self._backend_used
+        status, iters = self._status, self._iters
+        if self._lazy_sweeps:  # Hildreth on the box problem, general or delay hot path
+            iters, status = hildreth_box_sweeps(self._th_unc, self._th_qp, *self._hildreth_settings)
+        return backend, backend == "clip", status, iters
+
     @property
     def last(self) -> StepInfo:
         """Internals of the last step (copies); before any step, the initial state."""
@@ -612,15 +688,9 @@ class FFDLMFACC:
         lim = self.limits
         lb = np.maximum(lim.du_min, lim.u_min - u_prev)
         ub = np.minimum(lim.du_max, lim.u_max - u_prev)
+        backend, clip, status, iters = self._outcome(ok, th)
         fast = self._fast_last and ok
-        backend = self.backend if fast else self._backend_used
-        clip = fast or self._backend_used == "clip"
         viol = self._violations() if ok and not fast else (0.0, 0.0, 0.0)
-        status, iters = self._status, self._iters
-        if fast:
-            status, iters = QPStatus.SOLVED, 0
-            if self._box_hildreth:  # Algorithm 1's own count on this box problem
-                iters, status = hildreth_box_sweeps(self._th_unc, th, *self._hildreth_settings)
         return StepInfo(
             psi1=est.psi1,
             psi2=est.psi2,
@@ -664,29 +734,102 @@ class FFDLMFACC:
 
     def update(self, obs: Observation) -> FloatArray:
         """Controller protocol: y = measured joint velocity, y_d(s+1) from ``obs``."""
-        return self.step(
-            obs.dq_rad_s, obs.dq_ref_next_rad_s, q=obs.q_rad, u_applied=obs.u_applied_nm
-        )
+        fast = self._fast  # step() without its keyword layer (one call per cycle)
+        if fast is not None and not self._maybe_empty:
+            return fast(obs.dq_rad_s, obs.dq_ref_next_rad_s, obs.q_rad, obs.u_applied_nm)
+        return self._step_general(obs.dq_rad_s, obs.dq_ref_next_rad_s, obs.q_rad, obs.u_applied_nm)
 
     def info(self) -> dict[str, InfoValue]:
-        """JSON-able internals of the last step (see :class:`StepInfo`)."""
-        last = self.last
+        """JSON-able internals of the last step (see :class:`StepInfo`).
+
+        The same keys and values as built from :attr:`last`, read straight from the
+        controller's buffers as lists (no StepInfo, no array copies): ψ̂1, ψ̂2 are
+        re-read only when the estimator changed them (its ``version``); Algorithm 1's
+        sweep count comes from :func:`~exo_hil.control.qp.hildreth_box_sweeps_list`;
+        the active flags recompute the box of eq. (15) from ``u(s) - Θ*(s)`` as
+        :attr:`last` does, in scalar arithmetic, or, when no joint is within one
+        step of U_min/U_max (so that box is the rate box), compare Θ* with
+        ``Δu_min + 1e-12`` / ``Δu_max - 1e-12`` directly.
+        """
+        n = self.n
+        ok = self._steps > 0 or self._fast_last
+        est = self.estimator
+        if est.version != self._psi_version:
+            np.negative(self._psi_src, out=self._psi_buf)
+            self._psi_list = self._psi_flat.tolist()
+            self._psi_version = est.version
+        psi = self._psi_list
+        nn = n * n
+        if ok:
+            th = est.du_prev.tolist()
+            unc = self._th_unc.tolist()
+            if self._fast_last:  # the box/envelope hot path without a delay
+                backend, th_qp = self.backend, th[:]
+                status, iters = QPStatus.SOLVED, 0
+                if self._box_hildreth:
+                    iters, status = hildreth_box_sweeps_list(unc, th, *self._hildreth_settings)
+                viol = (0.0, 0.0, 0.0)
+            else:
+                backend = self._backend_used
+                th_qp = th[:] if backend == "clip" else self._th_qp.tolist()
+                status, iters = self._status, self._iters
+                if self._lazy_sweeps:
+                    iters, status = hildreth_box_sweeps_list(unc, th_qp, *self._hildreth_settings)
+                viol = self._violations()
+            lower, upper = self._active_flags(th)
+        else:
+            backend, _, status, iters = self._outcome(False, self._th_unc)
+            th, th_qp, unc, lower, upper = ([0.0] * n for _ in range(5))
+            viol = (0.0, 0.0, 0.0)
+        empty = self._empty.astype(float).tolist() if self._had_empty else [0.0] * n
         return {
             "controller": self.name,
-            "backend": last.backend,
-            "qp_status": last.status.value,
-            "qp_iterations": float(last.iterations),
-            "psi1": info_value(last.psi1),
-            "psi2": info_value(last.psi2),
-            "reset_psi1": float(last.reset_psi1),
-            "reset_psi2": float(last.reset_psi2),
-            "theta_unc": info_value(last.theta_unc),
-            "theta_qp": info_value(last.theta_qp),
-            "theta": info_value(last.theta),
-            "active_lower": info_value(last.active_lower.astype(float)),
-            "active_upper": info_value(last.active_upper.astype(float)),
-            "empty_box": info_value(last.empty_box.astype(float)),
-            "box_violation": last.box_violation,
-            "envelope_row_violation": last.envelope_row_violation,
-            "envelope_excess": last.envelope_excess,
+            "backend": backend,
+            "qp_status": status.value,
+            "qp_iterations": float(iters),
+            "psi1": psi[:nn],
+            "psi2": psi[nn:],
+            "reset_psi1": float(est.reset1 and ok),
+            "reset_psi2": float(est.reset2 and ok),
+            "theta_unc": unc,
+            "theta_qp": th_qp,
+            "theta": th,
+            "active_lower": lower,
+            "active_upper": upper,
+            "empty_box": empty,
+            "box_violation": viol[0],
+            "envelope_row_violation": viol[1],
+            "envelope_excess": viol[2],
         }
+
+    def _active_flags(self, th: list[float]) -> tuple[list[float], list[float]]:
+        """``active_lower``, ``active_upper`` of :attr:`last` as floats, from Θ*(s).
+
+        When u(s) - Θ*(s) (the u(s-1) that :attr:`last` reconstructs) is more than one
+        step from U_min/U_max for every joint, its box is [Δu_min, Δu_max] exactly;
+        the delay hot path records that its u(s-1) was (``_far_at``), and u(s) - Θ*
+        differs from it by round-off only, far below the guard.
+        """
+        lo_tol, hi_tol, lo_cap, hi_cap = self._flag_consts
+        if self._far_at != self._steps:
+            ul = self._u_m1.tolist()
+            up = list(map(sub, ul, th))
+            if not (lo_cap < min(up) and max(up) < hi_cap):
+                return self._active_flags_near(th, ul)
+        return list(map(float, map(le, th, lo_tol))), list(map(float, map(ge, th, hi_tol)))
+
+    def _active_flags_near(
+        self, th: list[float], ul: list[float]
+    ) -> tuple[list[float], list[float]]:
+        """:meth:`_active_flags` near U_min/U_max: eq. (15) per joint, as :attr:`last`."""
+        du_min, du_max, u_min, u_max = self._lim_lists
+        tol = _ACTIVE_TOL
+        lower: list[float] = []
+        upper: list[float] = []
+        for t, u, dlo, dhi, ulo, uhi in zip(th, ul, du_min, du_max, u_min, u_max, strict=True):
+            up = u - t  # u(s-1) as `last` reconstructs it
+            lo = ulo - up
+            hi = uhi - up
+            lower.append(1.0 if t <= (lo if lo > dlo else dlo) + tol else 0.0)
+            upper.append(1.0 if t >= (hi if hi < dhi else dhi) - tol else 0.0)
+        return lower, upper

@@ -246,6 +246,34 @@ def hildreth_box_sweeps(
     return 2, QPStatus.SOLVED
 
 
+def hildreth_box_sweeps_list(
+    x_unc: list[float], x_clip: list[float], iter_max: int, eps0: float
+) -> tuple[int, QPStatus]:
+    """:func:`hildreth_box_sweeps` on lists, in scalar arithmetic: the same result.
+
+    Its decisions are ``||x_unc - x_clip||² == 0``, which holds in any summation
+    order exactly when every rounded square is 0, and ``< eps0²``, where a scalar sum
+    and a BLAS dot differ only by rounding (relative ~n·1e-16); within 1e-9
+    (relative) of eps0² the numpy version decides.
+    """
+    if x_unc == x_clip:  # every difference 0
+        return 0, QPStatus.SOLVED
+    change2 = 0.0
+    for a, b in zip(x_unc, x_clip, strict=True):
+        d = a - b
+        change2 += d * d
+    if change2 == 0.0:
+        return 0, QPStatus.SOLVED
+    e2 = eps0 * eps0
+    if abs(change2 - e2) <= 1e-9 * e2:
+        return hildreth_box_sweeps(np.array(x_unc), np.array(x_clip), iter_max, eps0)
+    if change2 < e2:
+        return 1, QPStatus.SOLVED
+    if iter_max == 1:
+        return 1, QPStatus.MAX_ITER
+    return 2, QPStatus.SOLVED
+
+
 _PIQP_STATUS: dict[int, QPStatus] = {
     1: QPStatus.SOLVED,
     -1: QPStatus.MAX_ITER,
