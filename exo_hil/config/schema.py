@@ -210,6 +210,12 @@ class LogConfig:
     dir: str = setting("runs", "folder of the default log path")
     chunk_size: int = setting(65536, "MCAP chunk size in bytes", ge=1024, le=65536)
     compression: str = setting("zstd", "chunk compression", choices=("zstd", "lz4", "none"))
+    psi: str = setting(
+        "diagonal",
+        "the estimated PPJM in /controller: its diagonal (what the report plots) or the "
+        "full n×n matrices (≈ 4× the record's size and formatting time)",
+        choices=("diagonal", "full"),
+    )
 
 
 @dataclass(frozen=True)

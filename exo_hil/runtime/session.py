@@ -227,6 +227,7 @@ class Session:
         self._states: list[DriveState | None] = [None] * self.n
         self._faults = [FaultBits.NONE] * self.n
         self._nodes_json = json.dumps(list(cfg.robot.node_ids))
+        self._psi_diagonal = cfg.log.psi == "diagonal"
         self._drive_states_json = self._states_json()
         self._interrupted = False
         self._sync_pending = False
@@ -396,6 +397,11 @@ class Session:
         rec.joint_state("/joint_states", t_ns, obs.q_rad, obs.dq_rad_s, applied)
         rec.joint_state("/joint_targets", t_ns, obs.q_ref_rad, obs.dq_ref_rad_s, u)
         info = self.controller.info()
+        if self._psi_diagonal:
+            nn, step = self.n * self.n, self.n + 1
+            for key, value in info.items():
+                if key.startswith("psi") and isinstance(value, list) and len(value) == nn:
+                    info[key] = value[::step]  # row-major n×n -> its diagonal
         rec.record(
             "/controller",
             t_ns,

@@ -9,6 +9,8 @@ from typing import Any
 from mcap.reader import make_reader
 
 from exo_hil.config import load_config
+from exo_hil.report.analysis import analyze
+from exo_hil.report.logfile import read_log
 from exo_hil.runtime.runner import RunOptions, run_session
 
 _TYPES: dict[str, tuple[type, ...]] = {
@@ -92,3 +94,24 @@ def test_the_checker_finds_violations() -> None:
     assert violations({"a": 1, "b": ["x"]}, schema) == []
     assert violations({"b": ["x"]}, schema) == ["$: missing 'a'"]
     assert violations({"a": True}, schema) and violations({"a": 1, "b": [2]}, schema)
+
+
+def test_controller_records_carry_the_psi_diagonal_or_the_full_matrix(tmp_path: Path) -> None:
+    logged = {}
+    for psi in ("diagonal", "full"):
+        over = {"timing.duration_s": 0.05, "log.psi": psi}
+        cfg = load_config("example1", overrides=over, environ={})
+        path = tmp_path / f"{psi}.mcap"
+        assert run_session(cfg, RunOptions(log_path=path, sim="inprocess")).reason == "completed"
+        log = read_log(path)
+        logged[psi] = [m["info"] for _, m in log.messages("/controller")]
+        series = analyze(log).series
+        assert series is not None and series.psi_diag["psi1"].shape[1] == 3
+    diag, full = logged["diagonal"], logged["full"]
+    assert len(diag) == len(full) >= 50
+    assert all(len(d["psi1"]) == len(d["psi2"]) == 3 for d in diag)
+    assert all(len(f["psi1"]) == len(f["psi2"]) == 9 for f in full)
+    # the same deterministic session: the diagonal is the full matrix's (row-major)
+    for d, f in zip(diag, full, strict=True):
+        assert d["psi1"] == f["psi1"][::4] and d["psi2"] == f["psi2"][::4]
+        assert d["theta"] == f["theta"]
