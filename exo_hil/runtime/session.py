@@ -37,7 +37,7 @@ from exo_hil.control import Observation
 from exo_hil.errors import ExoHilError, SessionError
 from exo_hil.runtime.clock import Clock, LockstepClock
 from exo_hil.runtime.master import DriveMaster, StatusTimeoutError
-from exo_hil.runtime.trajectory import QuinticMove, Reference, Trajectory, therapy_trajectory
+from exo_hil.runtime.trajectory import QuinticMove, Reference, ReferenceRows, therapy_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -441,19 +441,16 @@ class Session:
             f'"jitter_s":{float(late_s)!r},"overruns":{self.clock.stats.overruns}',
         )
 
-    def _follow(self, traj: Trajectory, cycles: int) -> None:
+    def _follow(self, refs: ReferenceRows, cycles: int) -> None:
+        """Run ``cycles`` cycles along ``refs``."""
         period = self.period_s
-        # the whole reference at once (row k: t = k·T), one row more for y_d(k+1)
-        refs = traj.sample(np.arange(cycles + 1, dtype=np.float64) * period)
-        q_ref, dq_ref, ddq_ref = refs.q_rad, refs.dq_rad_s, refs.ddq_rad_s2
-        for rows in (q_ref, dq_ref, ddq_ref):
-            rows.setflags(write=False)  # shared with the controller and the log, row by row
         for k in range(cycles):
             if self._interrupted:
                 raise SessionInterrupted("interrupted: safe stop")
             t = k * period
             t_cycle = time.perf_counter()
-            self._step(Reference(q_ref[k], dq_ref[k], ddq_ref[k]), dq_ref[k + 1], t)
+            ref, dq_next = refs.at(k)
+            self._step(ref, dq_next, t)
             self._timing(
                 self.clock.stats.jitter_s[-1] if self.clock.stats.jitter_s else 0.0,
                 time.perf_counter() - t_cycle,
@@ -471,11 +468,16 @@ class Session:
         self.phase = "move"
         self.event("info", f"moving to the start pose ({distance:.3f} rad away)")
         move = QuinticMove(self._last_q.copy(), q0, self.cfg.session.start_move_s)
-        self._follow(move, round(self.cfg.session.start_move_s / self.period_s) + 1)
+        cycles = round(self.cfg.session.start_move_s / self.period_s) + 1
+        self._follow(ReferenceRows(move, self.period_s, cycles), cycles)
 
-    def _run_trajectory(self) -> None:
+    def _therapy(self) -> tuple[ReferenceRows, int]:
+        """The therapy trajectory's reference, sampled ahead for the run.
+
+        Sampled before the drives are enabled: the first 65 536 cycles at once take
+        longer than a realtime drive's command watchdog (21 ms for 60 s of 5 joints).
+        """
         cfg = self.cfg
-        self.phase = "run"
         traj = therapy_trajectory(
             cfg.trajectory.kind,
             np.array(cfg.robot.start_pose_rad),
@@ -484,10 +486,15 @@ class Session:
             cfg.timing.duration_s,
         )
         cycles = round(cfg.timing.duration_s / self.period_s)
+        return ReferenceRows(traj, self.period_s, cycles), cycles
+
+    def _run_trajectory(self, refs: ReferenceRows, cycles: int) -> None:
+        cfg = self.cfg
+        self.phase = "run"
         self.event("info", f"trajectory '{cfg.trajectory.kind}' for {cfg.timing.duration_s:g} s")
         start = time.perf_counter()
         try:
-            self._follow(traj, cycles)
+            self._follow(refs, cycles)
         finally:
             self.result.run_wall_s = time.perf_counter() - start
 
@@ -552,18 +559,20 @@ class Session:
     # -------------------------------------------------------------------- run
     def run(self) -> SessionResult:
         """Run every phase; never raises an :class:`ExoHilError` (see the result)."""
+        # everything allocated so far (libraries, the plant, the codec) lives for the
+        # whole session: out of the collector's sight, so that no full collection of
+        # it lands inside a 1 ms cycle. Before any drive is enabled: a collection
+        # takes longer than a realtime drive's command watchdog.
+        therapy = self._therapy()
+        gc.collect()
+        gc.freeze()
         start = time.perf_counter()
         self.clock.start()
         try:
             self._startup()
-            # everything allocated so far (libraries, the plant, the codec) lives for
-            # the whole session: out of the collector's sight, so that no full
-            # collection of it lands inside a 1 ms cycle
-            gc.collect()
-            gc.freeze()
             self._move_to_start()
             self.clock.start()
-            self._run_trajectory()
+            self._run_trajectory(*therapy)
             self._ramp_down()
             self.event("info", "session completed")
         except KeyboardInterrupt:

@@ -115,6 +115,46 @@ class QuinticMove:
         return self._at_phase(np.clip(t / self.duration_s, 0.0, 1.0))
 
 
+class ReferenceRows:
+    """A trajectory's reference at the cycles k = 0, 1, … of a run, sampled ahead.
+
+    The first ``first`` cycles are sampled at once (in one vectorised call, before
+    the run starts), later ones in blocks of ``block`` cycles, so a long run neither
+    holds its whole reference in memory nor spends a realtime cycle sampling it.
+    Rows are read-only views: the controller and the log share them.
+    """
+
+    def __init__(
+        self,
+        traj: Trajectory,
+        period_s: float,
+        cycles: int,
+        *,
+        first: int = 65536,
+        block: int = 128,
+    ) -> None:
+        self._traj = traj
+        self._period = period_s
+        self._block = block
+        self._fill(0, min(cycles, first) + 1)
+
+    def _fill(self, k0: int, count: int) -> None:
+        refs = self._traj.sample((np.arange(count, dtype=np.float64) + k0) * self._period)
+        for rows in (refs.q_rad, refs.dq_rad_s, refs.ddq_rad_s2):
+            rows.setflags(write=False)
+        self._k0 = k0
+        self._rows = refs
+        self._end = k0 + count  # rows k0 .. end-1 are held
+
+    def at(self, k: int) -> tuple[Reference, FloatArray]:
+        """The reference at cycle ``k`` and y_d(k+1) (cycles come in increasing order)."""
+        if k + 1 >= self._end or k < self._k0:
+            self._fill(k, self._block + 1)
+        i = k - self._k0
+        r = self._rows
+        return Reference(r.q_rad[i], r.dq_rad_s[i], r.ddq_rad_s2[i]), r.dq_rad_s[i + 1]
+
+
 def therapy_trajectory(
     kind: str,
     q0_rad: FloatArray,

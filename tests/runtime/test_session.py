@@ -181,3 +181,27 @@ def test_sigkill_of_the_run_leaves_a_readable_log(tmp_path: Path, vbus_dir: Path
     report = _exo_hil("report", str(log), "--no-plots", env=dict(os.environ))
     assert report.returncode == 0, report.stderr
     assert "truncated" in report.stdout
+
+
+def test_a_long_realtime_session_meets_no_watchdog_at_its_start(
+    tmp_path: Path, vbus_dir: Path
+) -> None:
+    # A long run's reference (200 s: ~70 ms to sample at once) and the garbage
+    # collector's start-up pass are dealt with before the drives are enabled: on
+    # realtime drives with a 20 ms command watchdog either would trip it at once.
+    cfg = load_config(
+        "example3", overrides={"timing.duration_s": 200.0, "timing.clock": "realtime"}, environ={}
+    )
+    seen: list[int] = []
+
+    def progress(k: int, total: int) -> None:
+        seen.append(k)
+        if k >= 500:
+            os.kill(os.getpid(), signal.SIGINT)  # ends the session with a safe stop
+
+    res = run_session(
+        cfg, RunOptions(log_path=tmp_path / "rt.mcap", sim="process"), progress=progress
+    )
+    assert res.exit_code == 130, res.reason
+    assert seen and seen[-1] >= 500
+    assert not any("WATCHDOG" in e for e in res.events), res.events

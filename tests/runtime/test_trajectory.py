@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from exo_hil.runtime.trajectory import QuinticMove, therapy_trajectory
+from exo_hil.runtime.trajectory import QuinticMove, ReferenceRows, therapy_trajectory
 
 Q0 = np.array([0.1, -0.2, 0.3])
 C = np.array([0.2, 0.3, 0.25])
@@ -59,3 +59,16 @@ def test_quintic_move_starts_and_ends_at_rest() -> None:
         )
     still = QuinticMove(Q0, Q0 + 1.0, 0.0).sample(np.array([0.0, 1.0]))
     assert np.array_equal(still.q_rad, np.vstack([Q0 + 1.0] * 2))
+
+
+def test_reference_rows_sampled_ahead_in_blocks_equal_the_pointwise_reference() -> None:
+    traj = therapy_trajectory("paper", Q0, C, P, 20.0)
+    rows = ReferenceRows(traj, 1e-3, 1000, first=100, block=7)
+    for k in range(1000):
+        ref, dq_next = rows.at(k)
+        want = traj.at(k * 1e-3)
+        assert np.array_equal(ref.q_rad, want.q_rad), k
+        assert np.array_equal(ref.ddq_rad_s2, want.ddq_rad_s2), k
+        assert np.array_equal(dq_next, traj.at((k + 1) * 1e-3).dq_rad_s), k
+    with pytest.raises(ValueError):
+        ref.q_rad[0] = 1.0  # shared with the controller and the log: read-only
