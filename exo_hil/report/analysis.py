@@ -8,7 +8,8 @@ log, and checks |u| and |Δu| per joint against the limits in the log's config.
 
 from __future__ import annotations
 
-import base64
+import binascii
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,14 +134,20 @@ def log_config(log: SessionLog) -> Config:
 
 def log_codec(log: SessionLog, cfg: Config) -> Codec:
     """The codec of the DBC attached to the log (the shipped one if none attached)."""
+    cached = log.cache.get("codec")
+    if isinstance(cached, Codec):
+        return cached
     name = Path(cfg.bus.dbc).name
     data = log.attachments.get(name)
     if data is None:
-        return Codec.load(cfg.bus.dbc)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / name
-        path.write_bytes(data)
-        return Codec.load(path)
+        codec = Codec.load(cfg.bus.dbc)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / name
+            path.write_bytes(data)
+            codec = Codec.load(path)
+    log.cache["codec"] = codec
+    return codec
 
 
 def _series(log: SessionLog, n: int) -> Series:
@@ -181,15 +188,46 @@ def _series(log: SessionLog, n: int) -> Series:
     )
 
 
+#: a ``/can`` record exactly as :class:`~exo_hil.runtime.recorder.SessionRecorder`
+#: writes it; records of any other shape go through the JSON parser
+_CAN_RECORD = re.compile(
+    rb'\{"timestamp":\{"sec":\d+,"nsec":\d+\},"id":(\d+),"extended":(true|false),'
+    rb'"fd":(true|false),"brs":(true|false),"error":(true|false),"dlc":\d+,'
+    rb'"dir":"(rx|tx)","data":"([A-Za-z0-9+/=]*)"\}'
+)
+
+
 def log_frames(log: SessionLog) -> list[tuple[str, can.Message]]:
     """``(direction, frame)`` of every ``/can`` record, as python-can messages."""
     cached = log.cache.get("frames")
     if cached is not None:
         return cached  # type: ignore[no-any-return]
     out = []
-    b64 = base64.b64decode
+    b64 = binascii.a2b_base64  # base64.b64decode without its argument checks
+    match = _CAN_RECORD.fullmatch
+    records = log.raw("/can")
+    for t_ns, data in records:
+        m = match(data)
+        if m is None:
+            break  # not our recorder's layout: parse every record as JSON below
+        ident, ext, fd, brs, err, direction, payload = m.groups()
+        frame = can.Message(
+            timestamp=t_ns * 1e-9,
+            arbitration_id=int(ident),
+            is_extended_id=ext == b"true",
+            is_fd=fd == b"true",
+            bitrate_switch=brs == b"true",
+            is_error_frame=err == b"true",
+            data=b64(payload),
+            is_rx=direction == b"rx",
+        )
+        out.append(("rx" if direction == b"rx" else "tx", frame))
+    else:
+        log.cache["frames"] = out
+        return out
+    out = []
     for t_ns, rec in log.messages("/can"):
-        msg = can.Message(
+        frame = can.Message(
             timestamp=t_ns * 1e-9,
             arbitration_id=int(rec["id"]),
             is_extended_id=bool(rec.get("extended", False)),
@@ -199,7 +237,7 @@ def log_frames(log: SessionLog) -> list[tuple[str, can.Message]]:
             data=b64(rec["data"]),
             is_rx=rec.get("dir") == "rx",
         )
-        out.append((str(rec.get("dir", "rx")), msg))
+        out.append((str(rec.get("dir", "rx")), frame))
     log.cache["frames"] = out
     return out
 

@@ -67,6 +67,10 @@ class SessionLog:
         """The topics that have messages."""
         return [t for t, msgs in self._raw.items() if msgs]
 
+    def raw(self, topic: str) -> list[tuple[int, bytes]]:
+        """``(log_time_ns, JSON text)`` pairs of ``topic``, undecoded."""
+        return self._raw.get(topic, [])
+
     def messages(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
         """``(log_time_ns, message)`` pairs of ``topic``, in log order."""
         got = self._decoded.get(topic)

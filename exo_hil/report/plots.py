@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_hil.report.analysis import Analysis
+from exo_hil.report.analysis import Analysis, FloatArray
 
 _COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
@@ -41,6 +41,26 @@ def _finish(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
     return path
 
 
+def envelope(t: FloatArray, y: FloatArray, points: int = 4000) -> tuple[FloatArray, FloatArray]:
+    """``(t, y)`` thinned for drawing: each bucket of samples keeps its min and its max.
+
+    A 20 s run has 20 000 samples per line, ten or more per pixel of a figure; drawing
+    the min and max of every bucket (in time order) gives the same picture -- every
+    peak, and so every limit violation, stays visible -- at a fraction of the cost.
+    """
+    n = len(y)
+    if n <= points:
+        return t, y
+    size = -(-2 * n // points)  # samples per bucket, two kept per bucket
+    m = n // size * size
+    blocks = y[:m].reshape(-1, size)
+    base = np.arange(0, m, size)
+    lo = base + np.argmin(blocks, axis=1)
+    hi = base + np.argmax(blocks, axis=1)
+    idx = np.unique(np.concatenate([lo, hi, np.arange(m, n)]))  # sorted, no repeats
+    return t[idx], y[idx]
+
+
 def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> list[Path]:
     """Write every figure for ``analyses`` (overlaid) into ``out_dir``; return the paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -55,11 +75,11 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
     first = with_series[0].series
     assert first is not None
     for i, ax in enumerate(axes):
-        ax.plot(first.t_s, first.dq_ref[:, i], "k--", lw=1.2, label="desired")
+        ax.plot(*envelope(first.t_s, first.dq_ref[:, i]), "k--", lw=1.2, label="desired")
         for k, a in enumerate(with_series):
             s = a.series
             assert s is not None
-            ax.plot(s.t_s, s.dq[:, i], color=_COLOURS[k % 6], lw=0.9, label=a.controller)
+            ax.plot(*envelope(s.t_s, s.dq[:, i]), color=_COLOURS[k % 6], lw=0.9, label=a.controller)
         ax.set_ylabel(f"{joints[i]}\nrad/s", fontsize=8)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8, ncol=len(with_series) + 1)
@@ -73,8 +93,7 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
             assert s is not None
             rms = a.rms_velocity_error[i]
             ax.plot(
-                s.t_s,
-                s.dq_ref[:, i] - s.dq[:, i],
+                *envelope(s.t_s, s.dq_ref[:, i] - s.dq[:, i]),
                 color=_COLOURS[k % 6],
                 lw=0.8,
                 label=f"{a.controller} (RMS {rms:.4f})",
@@ -101,7 +120,7 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
                 if key == "du":
                     values = np.diff(values)
                     t = t[1:]
-                ax.plot(t, values, color=_COLOURS[k % 6], lw=0.8, label=a.controller)
+                ax.plot(*envelope(t, values), color=_COLOURS[k % 6], lw=0.8, label=a.controller)
             for sign in (1, -1):
                 ax.axhline(sign * limit, color="k", ls=":", lw=1.0)
             ax.set_ylabel(f"{joints[i]}\n{'N·m' if key == 'u' else 'N·m/sample'}", fontsize=8)
@@ -119,7 +138,8 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
                 if s is None or key not in s.psi_diag:
                     continue
                 for i in range(s.psi_diag[key].shape[1]):
-                    ax.plot(s.t_s, s.psi_diag[key][:, i], lw=0.8, label=f"{a.controller} {i + 1}")
+                    label = f"{a.controller} {i + 1}"
+                    ax.plot(*envelope(s.t_s, s.psi_diag[key][:, i]), lw=0.8, label=label)
             ax.set_ylabel(key, fontsize=8)
             ax.set_yscale("symlog", linthresh=1e-4)
             ax.grid(alpha=0.3)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from exo_hil.report.analysis import Analysis
+from exo_hil.report.plots import envelope
 
 _COLOURS = (
     "tab:blue",
@@ -78,8 +79,9 @@ def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
     letters = "abcdefgh"
     for i in range(n):
         ax = axes[i]
-        ax.plot(s.t_s, s.dq_ref[:, i], "k--", lw=1.2, label=f"$y_{{d,{i + 1}}}$ desired")
-        ax.plot(s.t_s, s.dq[:, i], color="tab:blue", lw=0.9, label=f"$y_{i + 1}$ measured")
+        desired, measured = f"$y_{{d,{i + 1}}}$ desired", f"$y_{i + 1}$ measured"
+        ax.plot(*envelope(s.t_s, s.dq_ref[:, i]), "k--", lw=1.2, label=desired)
+        ax.plot(*envelope(s.t_s, s.dq[:, i]), color="tab:blue", lw=0.9, label=measured)
         ax.set_ylabel(f"({letters[i]}) {a.joints[i]}\nrad/s", fontsize=8)
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7, ncol=2)
@@ -88,9 +90,8 @@ def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
     ax = axes[n]
     limit = a.audit[0].u_limit
     for i in range(n):
-        ax.plot(
-            s.t_s, s.u_cmd[:, i], color=_COLOURS[i % len(_COLOURS)], lw=0.8, label=f"$u_{i + 1}$"
-        )
+        colour = _COLOURS[i % len(_COLOURS)]
+        ax.plot(*envelope(s.t_s, s.u_cmd[:, i]), color=colour, lw=0.8, label=f"$u_{i + 1}$")
     _limits(ax, limit, float(np.max(np.abs(s.u_cmd))) if s.u_cmd.size else 0.0)
     ax.set_ylabel(f"({letters[n]}) u\nN·m", fontsize=8)
     ax.legend(loc="upper right", fontsize=7, ncol=n)
@@ -102,8 +103,9 @@ def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
     window = max(1, round(_RMS_WINDOW_S / max(float(np.median(np.diff(s.t_s))), 1e-9)))
     for i in range(n):
         colour = _COLOURS[i % len(_COLOURS)]
-        ax.plot(t, du[:, i], color=colour, lw=0.4, alpha=0.25, rasterized=True)
-        ax.plot(t, _rolling_rms(du[:, i], window), color=colour, lw=1.4, label=f"$Δu_{i + 1}$ RMS")
+        ax.plot(*envelope(t, du[:, i]), color=colour, lw=0.4, alpha=0.25, rasterized=True)
+        rms = _rolling_rms(du[:, i], window)
+        ax.plot(*envelope(t, rms), color=colour, lw=1.4, label=f"$Δu_{i + 1}$ RMS")
     _limits(ax, limit, float(np.max(np.abs(du))) if du.size else 0.0)
     ax.set_ylabel(f"({letters[n + 1]}) Δu\nN·m/sample", fontsize=8)
     ax.legend(

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import logging
+import multiprocessing
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -22,15 +24,29 @@ def _label(o: RunOutcome) -> str:
     return f"{o.spec.controller} ({o.spec.variant})"
 
 
-def write_figures(outcomes: Sequence[RunOutcome], fig_dir: Path) -> list[Path]:
-    """Every figure of the reproduction into ``fig_dir/exN/``."""
+def write_figures(
+    outcomes: Sequence[RunOutcome], fig_dir: Path, *, jobs: int = 1
+) -> list[Path]:
+    """Every figure of the reproduction into ``fig_dir/exN/`` (``jobs`` processes)."""
+    examples = sorted({o.spec.example for o in outcomes})
+    groups = [[o for o in outcomes if o.spec.example == ex] for ex in examples]
+    if jobs <= 1 or len(groups) <= 1:
+        return [p for g in groups for p in _example_figures(g, fig_dir)]
+    # matplotlib is single-threaded and a figure costs ~0.7 s: one process per example
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(min(jobs, len(groups)), mp_context=ctx) as pool:
+        done = pool.map(_example_figures, groups, [fig_dir] * len(groups))
+        return [p for paths in done for p in paths]
+
+
+def _example_figures(runs: Sequence[RunOutcome], fig_dir: Path) -> list[Path]:
+    """The figures of one example's runs into ``fig_dir/exN/``."""
     from exo_hil.report.plots import plot_all
 
     paths: list[Path] = []
-    for example in sorted({o.spec.example for o in outcomes}):
+    for example in sorted({o.spec.example for o in runs}):
         ex = EXAMPLES[example]
         out = fig_dir / f"ex{example}"
-        runs = [o for o in outcomes if o.spec.example == example]
         for o in runs:
             if o.spec.variant not in ("realistic", "ideal"):
                 continue
@@ -105,7 +121,7 @@ def reproduce(
     out_dir.mkdir(parents=True, exist_ok=True)
     specs = plan_runs(examples, variants, duration_s=duration_s)
     outcomes = run_all(specs, out_dir / "logs", jobs=jobs, reuse=reuse, on_done=on_done)
-    fig_paths = write_figures(outcomes, out_dir / "figures") if plots else []
+    fig_paths = write_figures(outcomes, out_dir / "figures", jobs=jobs) if plots else []
     figs = [str(p.relative_to(out_dir)) for p in fig_paths]
     report = build_report(outcomes, wall_s=time.perf_counter() - start, jobs=jobs, figures=figs)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import json
 from pathlib import Path
 
@@ -14,7 +15,8 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from exo_hil.errors import LogFileError
-from exo_hil.report.logfile import read_log
+from exo_hil.report.analysis import log_frames
+from exo_hil.report.logfile import SessionLog, read_log
 from exo_hil.runtime.recorder import SessionRecorder
 
 
@@ -119,3 +121,47 @@ def test_a_file_that_is_not_mcap_is_refused_in_one_line(tmp_path: Path) -> None:
         read_log(path)
     with pytest.raises(LogFileError, match="cannot open"):
         read_log(tmp_path / "missing.mcap")
+
+
+def _frames_via_json(log: SessionLog) -> list[tuple[str, tuple[object, ...]]]:
+    out = []
+    for t_ns, rec in log.messages("/can"):
+        data = base64.b64decode(rec["data"])
+        flags = tuple(rec.get(k, False) for k in ("extended", "fd", "brs", "error"))
+        key = (t_ns * 1e-9, rec["id"], *flags, data)
+        out.append((rec["dir"], key))
+    return out
+
+
+def _key(m: can.Message) -> tuple[object, ...]:
+    flags = (m.is_extended_id, m.is_fd, m.bitrate_switch, m.is_error_frame)
+    return (m.timestamp, m.arbitration_id, *flags, bytes(m.data))
+
+
+@pytest.mark.parametrize("foreign", [False, True], ids=["our-layout", "foreign-layout"])
+def test_log_frames_fast_path_equals_the_json_parse(tmp_path: Path, foreign: bool) -> None:
+    path = tmp_path / "f.mcap"
+    rec = SessionRecorder(path, ["a"], clock_ns=lambda: 1_234_567_890_123)
+    frames = [
+        can.Message(arbitration_id=0x181, data=bytes(range(16)), is_fd=True, bitrate_switch=True),
+        can.Message(arbitration_id=0x080, data=b"\x01\x02", is_rx=False),
+        can.Message(arbitration_id=0x1ABCDE, data=b"", is_extended_id=True),
+        can.Message(arbitration_id=0, is_error_frame=True),
+    ] * 50
+    for f in frames:
+        rec.on_message_received(f)
+    if foreign:  # a record another tool wrote: other key order, spaces
+        rec._write(
+            "/can",
+            5,
+            '{"dir": "rx", "data": "AAE=", "id": 385, "dlc": 2, '
+            '"timestamp": {"sec": 0, "nsec": 5}}',
+        )
+    rec.close()
+    log = read_log(path)
+    got = [(d, _key(m)) for d, m in log_frames(log)]
+    assert got == _frames_via_json(log)
+    assert len(got) == len(frames) + foreign
+    assert [d for d, _ in got[:4]] == ["rx", "tx", "rx", "rx"]
+    if foreign:
+        assert got[-1] == ("rx", (5e-9, 385, False, False, False, False, b"\x00\x01"))
