@@ -24,9 +24,7 @@ def _label(o: RunOutcome) -> str:
     return f"{o.spec.controller} ({o.spec.variant})"
 
 
-def write_figures(
-    outcomes: Sequence[RunOutcome], fig_dir: Path, *, jobs: int = 1
-) -> list[Path]:
+def write_figures(outcomes: Sequence[RunOutcome], fig_dir: Path, *, jobs: int = 1) -> list[Path]:
     """Every figure of the reproduction into ``fig_dir/exN/`` (``jobs`` processes)."""
     examples = sorted({o.spec.example for o in outcomes})
     groups = [[o for o in outcomes if o.spec.example == ex] for ex in examples]
