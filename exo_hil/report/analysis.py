@@ -319,8 +319,8 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         rms_q = np.sqrt(np.mean((series.q_ref - series.q) ** 2, axis=0)).tolist()
     else:
         rms_v = rms_q = [float("nan")] * n
-    drives = log.messages("/drives")
-    last = drives[-1][1] if drives else {}
+    final = log.last("/drives")
+    last = final[1] if final else {}
     ctrl = log.messages("/controller")
     return Analysis(
         name=log.name,

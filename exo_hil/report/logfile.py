@@ -71,6 +71,20 @@ class SessionLog:
         """``(log_time_ns, JSON text)`` pairs of ``topic``, undecoded."""
         return self._raw.get(topic, [])
 
+    def last(self, topic: str) -> tuple[int, dict[str, Any]] | None:
+        """The last decodable message of ``topic`` (without decoding the others)."""
+        if topic in self._decoded:
+            got = self._decoded[topic]
+            return got[-1] if got else None
+        for t, data in reversed(self._raw.get(topic, [])):
+            try:
+                value = json.loads(data)
+            except ValueError:
+                continue
+            if isinstance(value, dict):
+                return t, value
+        return None
+
     def messages(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
         """``(log_time_ns, message)`` pairs of ``topic``, in log order."""
         got = self._decoded.get(topic)

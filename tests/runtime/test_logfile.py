@@ -165,3 +165,16 @@ def test_log_frames_fast_path_equals_the_json_parse(tmp_path: Path, foreign: boo
     assert [d for d, _ in got[:4]] == ["rx", "tx", "rx", "rx"]
     if foreign:
         assert got[-1] == ("rx", (5e-9, 385, False, False, False, False, b"\x00\x01"))
+
+
+def test_last_message_of_a_topic_skips_undecodable_ones(tmp_path: Path) -> None:
+    path = tmp_path / "l.mcap"
+    rec = SessionRecorder(path, ["a"], clock_ns=lambda: 1)
+    for i in range(5):
+        rec.record("/drives", i, {"cycle": i})
+    rec._write("/drives", 9, "garbage")
+    rec.close()
+    log = read_log(path)
+    assert log.last("/drives") == (4, {"timestamp": {"sec": 0, "nsec": 4}, "cycle": 4})
+    assert log.last("/timing") is None
+    assert log.last("/drives") == log.messages("/drives")[-1]
