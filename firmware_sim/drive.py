@@ -616,9 +616,10 @@ class Drive:
         self.outbox.append(Heartbeat(self.node, _STATES[self._state], self._defects, c[1]))
         c[1] = (c[1] + 1) % c[4]
 
-    def sample(self, q_true_rad: float, now_s: float) -> None:
-        """Sample the encoder at ``now_s`` (the SYNC instant); limit checks; watchdog."""
-        pos, vel = self._pos, self._vel = self._encoder.sample(q_true_rad)
+    def sample(self, q_true_rad: float, now_s: float, periods: int = 1) -> None:
+        """Sample the encoder at ``now_s`` (the SYNC instant, ``periods`` physics
+        periods after the previous sample); limit checks; watchdog."""
+        pos, vel = self._pos, self._vel = self._encoder.sample(q_true_rad, periods)
         if self._range_check and not self._pos_min <= pos <= self._pos_max:
             self._fault(FaultBits.POSITION_LIMIT, now_s)
         if abs(vel) > self._vel_lim:
@@ -664,7 +665,7 @@ class Drive:
             n,
         )
 
-    def on_sync(self, q_true_rad: float, now_s: float) -> DriveStatus:
+    def on_sync(self, q_true_rad: float, now_s: float, periods: int = 1) -> DriveStatus:
         """SYNC in one call: :meth:`sample`, :meth:`latch`, then :meth:`status`.
 
         The three steps in line (what the exoskeleton does per drive and cycle; a test
@@ -672,7 +673,7 @@ class Drive:
         emergency) are in :attr:`outbox`.
         """
         # sample
-        pos, vel = self._pos, self._vel = self._encoder.sample(q_true_rad)
+        pos, vel = self._pos, self._vel = self._encoder.sample(q_true_rad, periods)
         if self._range_check and not self._pos_min <= pos <= self._pos_max:
             self._fault(FaultBits.POSITION_LIMIT, now_s)
         if abs(vel) > self._vel_lim:

@@ -19,6 +19,11 @@ class Encoder:
     p(k−1)) / T``, through a first-order low-pass discretised exactly for a held input,
     ``v(k) = v(k−1) + α (v_raw(k) − v(k−1))``, ``α = 1 − exp(−2π f_c T)``
     (``f_c = 0``: ``α = 1``, the raw difference). The first sample has ``v = 0``.
+
+    A sample ``periods`` control periods after the previous one (a realtime drive
+    whose SYNCs stopped for a while: its physics ran on) differences over that time,
+    ``v_raw = Δp / (periods·T)``, and filters with ``α = 1 − (1 − α₁)^periods``, the
+    same low-pass held for the longer interval; no period elapsed: the velocity holds.
     """
 
     __slots__ = (
@@ -56,8 +61,9 @@ class Encoder:
         self._prev: float | None = None
         self._v = 0.0
 
-    def sample(self, q_rad: float) -> tuple[float, float]:
-        """Feed the true position at this sample; return (position_rad, velocity_rad_s)."""
+    def sample(self, q_rad: float, periods: int = 1) -> tuple[float, float]:
+        """Feed the true position ``periods`` periods after the previous sample; return
+        (position_rad, velocity_rad_s)."""
         x = q_rad * self._scale
         if self._noise > 0.0:
             x += self._gauss(0.0, self._noise)
@@ -71,5 +77,12 @@ class Encoder:
         if prev is None:
             return p, self._v
         v = self._v
-        v = self._v = v + self._alpha * ((p - prev) / self.period_s - v)
+        if periods == 1:
+            v = self._v = v + self._alpha * ((p - prev) / self.period_s - v)
+            return p, v
+        if periods <= 0:
+            self._prev = prev  # no time has passed: nothing to difference over
+            return p, v
+        alpha = 1.0 - (1.0 - self._alpha) ** periods
+        v = self._v = v + alpha * ((p - prev) / (periods * self.period_s) - v)
         return p, v

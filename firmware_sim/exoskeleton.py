@@ -213,6 +213,7 @@ class VirtualExoskeleton:
         self._prepared = False  # receipt mode: the first SYNC has no interval before it
         # realtime: when the physics runs on without SYNCs (sync loss)
         self._next_free_wall = self._wall0 + self.period_s
+        self._ticks_sampled = -1  # physics ticks at the previous sample (none yet: -1)
         self._free_since_sync = False
         if self.defects:
             _log.warning(
@@ -395,8 +396,11 @@ class VirtualExoskeleton:
 
     def _sample_and_report(self, now: float) -> None:
         tx = self._tx
+        # physics periods since the previous sample: 1 but after a realtime sync loss
+        periods = self.ticks - self._ticks_sampled
+        self._ticks_sampled = self.ticks
         for d, q in zip(self.drives, self.plant.q, strict=True):
-            st = d.on_sync(q, now)
+            st = d.on_sync(q, now, periods)
             if d.outbox:
                 tx += d.outbox
                 d.outbox.clear()

@@ -523,3 +523,25 @@ def test_encoder_noise_is_seeded() -> None:
 
     assert run(3) == run(3)
     assert run(3) != run(4)
+
+
+def test_encoder_differences_over_the_periods_elapsed() -> None:
+    from firmware_sim.encoder import Encoder
+
+    cpr = 1 << 20
+    enc = Encoder(cpr, 0.001)
+    enc.sample(0.0)
+    _, v1 = enc.sample(0.001)  # 1 rad/s for one period
+    _, v3 = enc.sample(0.004, periods=3)  # the same speed over three periods
+    assert v1 == pytest.approx(1.0, rel=1e-3) and v3 == pytest.approx(1.0, rel=1e-3)
+    _, v0 = enc.sample(0.004, periods=0)  # no time passed: the velocity holds
+    assert v0 == v3
+    filtered = Encoder(cpr, 0.001, filter_hz=50.0)
+    one = Encoder(cpr, 0.001, filter_hz=50.0)
+    # the low-pass held for two periods equals two single periods of a still input
+    for q in (0.0, 1.0, 1.0, 1.0):
+        _, v_steps = filtered.sample(q)
+    one.sample(0.0)
+    one.sample(1.0)
+    _, v_once = one.sample(1.0, periods=2)
+    assert v_once == pytest.approx(v_steps, rel=1e-12)

@@ -243,3 +243,50 @@ def test_realtime_physics_is_phase_locked_to_sync(codec: Codec) -> None:
             ebus.shutdown()
 
     assert drive("realtime") == drive("lockstep")
+
+
+def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapsed(
+    codec: Codec,
+) -> None:
+    # A master that stalls for a few periods: the physics runs on alone, and the next
+    # SYNC's velocity is Δp over those periods -- not Δp / T, several times too fast,
+    # which fed the adaptive controller a spike it took for a change of plant.
+    ch = "fw-stall"
+    mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+    ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+    fake = FakeClock()
+    cfg = make_config(**{"drives.velocity_filter_hz": 0.0})
+    try:
+        master = Master(mbus, codec, NODES)
+        exo = VirtualExoskeleton(ebus, codec, cfg, clock="realtime", time_source=fake)
+        try:
+            master.command(CW.READY)
+            master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+            exo.poll(0.0)
+            t = 100.0005
+
+            def cycle(dt: float) -> float:
+                nonlocal t
+                t += dt
+                fake.t = t
+                master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+                master.sync()
+                exo.poll(0.0)
+                sts = [m for m in master.collect() if isinstance(m, DriveStatus)]
+                return next(s.velocity_rad_s for s in sts if s.node == 1)
+
+            for _ in range(300):  # the arm accelerates under a steady torque
+                cycle(0.001)
+            before = cycle(0.001)
+            ticks = exo.ticks
+            after = cycle(0.0045)  # 4.5 T late: 4 periods ran alone before this SYNC
+            assert exo.ticks - ticks == 5  # the 4 alone and the one this SYNC starts
+            true = exo.dq[0]
+            assert abs(before) > 0.05
+            assert abs(after - before) < 0.2 * abs(before)  # no 4x spike
+            assert abs(after - true) < 0.2 * abs(true)
+        finally:
+            exo.close()
+    finally:
+        mbus.shutdown()
+        ebus.shutdown()
