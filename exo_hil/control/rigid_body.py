@@ -13,6 +13,8 @@ origin* (not the COM), both in link coordinates.
 
 from __future__ import annotations
 
+import math
+import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -227,6 +229,145 @@ def regressor(
     model: RobotModel, q: FloatArray, dq: FloatArray, dqr: FloatArray, ddqr: FloatArray
 ) -> FloatArray:
     """Slotine-Li regressor Y(q, q̇, q̇_r, q̈_r), shape (n, 10 n).
+
+    ``Y @ model.param_vector = H(q) q̈_r + C(q, q̇) q̇_r + G(q)`` (spec §8b), with the
+    Coriolis factorisation of the two-velocity Newton-Euler recursion
+    ``f_i = I_i a_r,i + v_i ×* (I_i v_r,i)``, ``a_r,i = X_i a_r,p + S_i q̈_r,i +
+    v_i × S_i q̇_r,i``; for q̇_r = q̇ and q̈_r = q̈ it is the exact inverse dynamics.
+    Units: rad, rad/s, rad/s²; Y·π in N·m.
+
+    Computed with 3×3 blocks instead of 6×6 spatial matrices: the three forward
+    recursions (v, v_r, a_r) run as one 6×3 matrix, the per-link 6×10 blocks
+    ``L(a_r,i) + v_i ×* L(v_r,i)`` are built for all links at once, and the backward
+    pass carries every block still to be projected in one 6×10(n−i) matrix (the
+    same sums as :func:`regressor_reference`, to round-off).
+    """
+    q, dq, dqr, ddqr = _check_state(model, q, dq, dqr, ddqr)
+    kin = _kinematics(model)
+    n = model.n
+    # S_i (q̇_i, q̇_r,i, q̈_r,i) for every joint: (n, 6, 3)
+    rates = kin.motion[:, :, None] * np.stack((dq, dqr, ddqr), axis=1)[:, None, :]
+    xs = []
+    states = []
+    # forward: the columns (v, v_r, a_r) of the parent link, in its frame (6×3)
+    state = np.zeros((6, 3))
+    state[3:, 2] = -model.gravity  # gravity as a fictitious base acceleration
+    for i, (a0, a1, a2, pk, _, kx) in enumerate(kin.joints):
+        qi = float(q[i])
+        e = (a0 + math.sin(qi) * a1 + (1.0 - math.cos(qi)) * a2).T  # link <- parent
+        x = np.zeros((6, 6))
+        x[:3, :3] = e
+        x[3:, 3:] = e
+        x[3:, :3] = -(e @ pk)
+        xs.append(x)
+        state = x @ state + rates[i]
+        # a_r += v × (S q̇_r); S has no linear part: (w × s, v_l × s) q̇_r = -q̇_r S(s) (w, v_l)
+        state[:, 2] -= (kx @ state[:, 0].reshape(2, 3).T).T.reshape(6) * dqr[i]
+        states.append(state)
+    cols = np.stack(states)  # (n, 6, 3)
+    # per-link blocks L(a_r) + v ×* L(v_r), all links at once
+    blocks = _linear_maps(cols[:, :, 2]) + np.matmul(
+        _force_cross(cols[:, :, 0]), _linear_maps(cols[:, :, 1])
+    )
+    # backward: project on S_i, then carry to the parent's frame
+    y = np.zeros((n, N_PARAMS * n))
+    carry = np.zeros((6, 0))
+    for i in range(n - 1, -1, -1):
+        b = np.concatenate((blocks[i], carry), axis=1)  # columns of links i..n-1
+        y[i, N_PARAMS * i :] = kin.joints[i][4] @ b[:3]
+        carry = xs[i].T @ b
+    return y
+
+
+@dataclass(frozen=True)
+class _Kinematics:
+    """Per-joint constants of :func:`regressor`: rot(q) = A0 + sin q A1 + (1 − cos q) A2
+    (Rodrigues after the fixed origin rotation), skew(origin_xyz), the axis, skew(axis)."""
+
+    joints: tuple[
+        tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray], ...
+    ]
+    motion: FloatArray  #: (n, 6): the motion subspaces S_i = (axis_i, 0)
+
+
+_KINEMATICS: weakref.WeakKeyDictionary[RobotModel, _Kinematics] = weakref.WeakKeyDictionary()
+
+
+def _kinematics(model: RobotModel) -> _Kinematics:
+    kin = _KINEMATICS.get(model)
+    if kin is None:
+        rows = []
+        for j in model.joints:
+            k = skew(j.axis)
+            rows.append(
+                (
+                    np.array(j.origin_rot, dtype=np.float64),
+                    j.origin_rot @ k,
+                    j.origin_rot @ (k @ k),
+                    skew(j.origin_xyz),
+                    np.array(j.axis, dtype=np.float64),
+                    k,
+                )
+            )
+        motion = np.zeros((model.n, 6))
+        motion[:, :3] = [j.axis for j in model.joints]
+        kin = _KINEMATICS[model] = _Kinematics(tuple(rows), motion)
+    return kin
+
+
+def _scatter(entries: list[tuple[int, int, int, float]], cols: int) -> tuple[FloatArray, ...]:
+    flat = np.array([r * cols + c for r, c, _, _ in entries])
+    src = np.array([k for _, _, k, _ in entries])
+    sign = np.array([g for _, _, _, g in entries], dtype=np.float64)
+    return flat, src, sign
+
+
+# L(x) of _linear_map as (row, column, component of x, sign) entries
+_L_ENTRIES = [
+    # -skew(lin) in rows 0-2, columns 1-3
+    (0, 2, 5, 1.0), (0, 3, 4, -1.0), (1, 1, 5, -1.0), (1, 3, 3, 1.0),
+    (2, 1, 4, 1.0), (2, 2, 3, -1.0),
+    # the rotational-inertia pattern of alpha in rows 0-2, columns 4-9
+    (0, 4, 0, 1.0), (0, 5, 1, 1.0), (0, 6, 2, 1.0),
+    (1, 5, 0, 1.0), (1, 7, 1, 1.0), (1, 8, 2, 1.0),
+    (2, 6, 0, 1.0), (2, 8, 1, 1.0), (2, 9, 2, 1.0),
+    # lin in rows 3-5, column 0; skew(alpha) in rows 3-5, columns 1-3
+    (3, 0, 3, 1.0), (4, 0, 4, 1.0), (5, 0, 5, 1.0),
+    (3, 2, 2, -1.0), (3, 3, 1, 1.0), (4, 1, 2, 1.0), (4, 3, 0, -1.0),
+    (5, 1, 1, -1.0), (5, 2, 0, 1.0),
+]  # fmt: skip
+_L_FLAT, _L_SRC, _L_SIGN = _scatter(_L_ENTRIES, N_PARAMS)
+# v ×* (the spatial force cross product) = [[S(w), S(v_l)], [0, S(w)]]
+_X_ENTRIES = [
+    (r + dr, c + dc, k + dk, g)
+    for (dr, dc, dk) in ((0, 0, 0), (0, 3, 3), (3, 3, 0))
+    for (r, c, k, g) in (
+        (0, 1, 2, -1.0), (0, 2, 1, 1.0), (1, 0, 2, 1.0),
+        (1, 2, 0, -1.0), (2, 0, 1, -1.0), (2, 1, 0, 1.0),
+    )
+]  # fmt: skip
+_X_FLAT, _X_SRC, _X_SIGN = _scatter(_X_ENTRIES, 6)
+
+
+def _linear_maps(x: FloatArray) -> FloatArray:
+    """L(x_i) of :func:`_linear_map` for every row x_i of ``x`` (n, 6): (n, 6, 10)."""
+    out = np.zeros((x.shape[0], 6 * N_PARAMS))
+    out[:, _L_FLAT] = x[:, _L_SRC] * _L_SIGN
+    return out.reshape(-1, 6, N_PARAMS)
+
+
+def _force_cross(v: FloatArray) -> FloatArray:
+    """The 6×6 matrices v_i ×* for every row v_i of ``v`` (n, 6): (n, 6, 6)."""
+    out = np.zeros((v.shape[0], 36))
+    out[:, _X_FLAT] = v[:, _X_SRC] * _X_SIGN
+    return out.reshape(-1, 6, 6)
+
+
+def regressor_reference(
+    model: RobotModel, q: FloatArray, dq: FloatArray, dqr: FloatArray, ddqr: FloatArray
+) -> FloatArray:
+    """:func:`regressor` written as the textbook recursion, one 6×6 product at a time
+    (the reference the fast one is tested against; ≈ 5× slower).
 
     ``Y @ model.param_vector = H(q) q̈_r + C(q, q̇) q̇_r + G(q)`` (spec §8b), with the
     Coriolis factorisation of the two-velocity Newton-Euler recursion

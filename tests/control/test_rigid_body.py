@@ -18,10 +18,13 @@ from exo_hil.control import (
     regressor,
     rnea,
 )
+from exo_hil.control.rigid_body import regressor_reference
 from exo_hil.errors import ControlError
 
 URDF = Path(__file__).parent / "data" / "three_link.urdf"
 MODEL = load_urdf(URDF)
+MODELS = Path(__file__).parents[2] / "firmware_sim" / "models"
+MODEL5 = load_urdf(sorted(MODELS.glob("*5*.urdf"))[0])
 
 states = st.lists(st.floats(-3.0, 3.0), min_size=12, max_size=12)
 
@@ -155,3 +158,15 @@ def test_asmc_tracks_three_link_arm_with_perturbed_model() -> None:
     print("ASMC late velocity RMS", vel_rms_late, "position max", pos_max_late)
     assert (vel_rms_late < 0.05).all(), vel_rms_late
     assert (pos_max_late < 0.03).all(), pos_max_late
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-3.0, 3.0), min_size=20, max_size=20), st.sampled_from(["3", "5"]))
+def test_fast_regressor_equals_the_textbook_recursion(vals: list[float], dof: str) -> None:
+    model = MODEL if dof == "3" else MODEL5
+    n = model.n
+    q, dq, dqr, ddqr = (np.array(vals[k * 5 : k * 5 + n]) for k in range(4))
+    fast = regressor(model, q, dq, dqr, ddqr)
+    ref = regressor_reference(model, q, dq, dqr, ddqr)
+    assert fast.shape == ref.shape == (n, 10 * n)
+    assert np.allclose(fast, ref, rtol=1e-12, atol=1e-12)
