@@ -468,12 +468,13 @@ class VirtualExoskeleton:
         if late <= 0.0:
             return
         period = self.period_s
-        due = int(late / period) + 1
+        elapsed = int(late / period) + 1  # periods whose start has passed
+        self._next_free_wall += elapsed * period
+        due = elapsed
         if due > _MAX_CATCH_UP:
             _log.warning("realtime physics %d periods late: skipping ahead", due)
             self.ticks += due - _MAX_CATCH_UP
             due = _MAX_CATCH_UP
-        self._next_free_wall += (int(late / period) + 1) * period
         self._free_since_sync = True
         now = self._t = wall - self._wall0
         for _ in range(due):

@@ -44,7 +44,7 @@ import numpy as np
 
 from exo_hil.config import load_config
 from exo_hil.control import FFDLMFACC, Envelope
-from exo_hil.control.protocol import InfoValue, Observation, info_value
+from exo_hil.control.protocol import InfoValue, Observation
 from exo_hil.runtime.controllers import build_controller
 
 T = 0.001
@@ -303,27 +303,8 @@ class DelayedDrives:
 
 
 def info_via_last(ctrl: FFDLMFACC) -> dict[str, InfoValue]:
-    """``info()`` as it was built before the hot path read the buffers: from ``last``."""
-    last = ctrl.last
-    return {
-        "controller": ctrl.name,
-        "backend": last.backend,
-        "qp_status": last.status.value,
-        "qp_iterations": float(last.iterations),
-        "psi1": info_value(last.psi1),
-        "psi2": info_value(last.psi2),
-        "reset_psi1": float(last.reset_psi1),
-        "reset_psi2": float(last.reset_psi2),
-        "theta_unc": info_value(last.theta_unc),
-        "theta_qp": info_value(last.theta_qp),
-        "theta": info_value(last.theta),
-        "active_lower": info_value(last.active_lower.astype(float)),
-        "active_upper": info_value(last.active_upper.astype(float)),
-        "empty_box": info_value(last.empty_box.astype(float)),
-        "box_violation": last.box_violation,
-        "envelope_row_violation": last.envelope_row_violation,
-        "envelope_excess": last.envelope_excess,
-    }
+    """``info()`` built from ``last`` (the reference the buffer-reading one must equal)."""
+    return ctrl.last.as_info(ctrl.name)
 
 
 def session_cycles(

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_hil.control._checks import FloatArray
+from exo_hil.control.protocol import InfoValue, info_value
 from exo_hil.control.qp import QPStatus
 
 BoolArray = NDArray[np.bool_]
@@ -77,6 +78,29 @@ class StepInfo:
     box_violation: float
     envelope_row_violation: float
     envelope_excess: float
+
+    def as_info(self, controller: str) -> dict[str, InfoValue]:
+        """The JSON-able dict of :meth:`FFDLMFACC.info` (which builds the same keys and
+        values straight from the controller's buffers, without this copy)."""
+        return {
+            "controller": controller,
+            "backend": self.backend,
+            "qp_status": self.status.value,
+            "qp_iterations": float(self.iterations),
+            "psi1": info_value(self.psi1),
+            "psi2": info_value(self.psi2),
+            "reset_psi1": float(self.reset_psi1),
+            "reset_psi2": float(self.reset_psi2),
+            "theta_unc": info_value(self.theta_unc),
+            "theta_qp": info_value(self.theta_qp),
+            "theta": info_value(self.theta),
+            "active_lower": info_value(self.active_lower.astype(float)),
+            "active_upper": info_value(self.active_upper.astype(float)),
+            "empty_box": info_value(self.empty_box.astype(float)),
+            "box_violation": self.box_violation,
+            "envelope_row_violation": self.envelope_row_violation,
+            "envelope_excess": self.envelope_excess,
+        }
 
     @property
     def qp_violation(self) -> float:

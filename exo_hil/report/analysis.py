@@ -202,44 +202,56 @@ def log_frames(log: SessionLog) -> list[tuple[str, can.Message]]:
     cached = log.cache.get("frames")
     if cached is not None:
         return cached  # type: ignore[no-any-return]
-    out = []
     b64 = binascii.a2b_base64  # base64.b64decode without its argument checks
-    match = _CAN_RECORD.fullmatch
-    records = log.raw("/can")
-    for t_ns, data in records:
-        m = match(data)
-        if m is None:
-            break  # not our recorder's layout: parse every record as JSON below
-        ident, ext, fd, brs, err, direction, payload = m.groups()
-        frame = can.Message(
-            timestamp=t_ns * 1e-9,
-            arbitration_id=int(ident),
-            is_extended_id=ext == b"true",
-            is_fd=fd == b"true",
-            bitrate_switch=brs == b"true",
-            is_error_frame=err == b"true",
-            data=b64(payload),
-            is_rx=direction == b"rx",
+    out = [
+        (
+            "rx" if rx else "tx",
+            can.Message(
+                timestamp=t_ns * 1e-9,
+                arbitration_id=ident,
+                is_extended_id=ext,
+                is_fd=fd,
+                bitrate_switch=brs,
+                is_error_frame=err,
+                data=b64(data),
+                is_rx=rx,
+            ),
         )
-        out.append(("rx" if direction == b"rx" else "tx", frame))
-    else:
-        log.cache["frames"] = out
-        return out
-    out = []
-    for t_ns, rec in log.messages("/can"):
-        frame = can.Message(
-            timestamp=t_ns * 1e-9,
-            arbitration_id=int(rec["id"]),
-            is_extended_id=bool(rec.get("extended", False)),
-            is_fd=bool(rec.get("fd", False)),
-            bitrate_switch=bool(rec.get("brs", False)),
-            is_error_frame=bool(rec.get("error", False)),
-            data=b64(rec["data"]),
-            is_rx=rec.get("dir") == "rx",
-        )
-        out.append((str(rec.get("dir", "rx")), frame))
+        for t_ns, ident, ext, fd, brs, err, rx, data in _can_fields(log)
+    ]
     log.cache["frames"] = out
     return out
+
+
+def _can_fields(
+    log: SessionLog,
+) -> list[tuple[int, int, bool, bool, bool, bool, bool, bytes | str]]:
+    """(time, id, extended, fd, brs, error, rx, base64 data) of every ``/can`` record:
+    by one regex when every record has our recorder's layout, else through JSON."""
+    match = _CAN_RECORD.fullmatch
+    out = []
+    for t_ns, text in log.raw("/can"):
+        m = match(text)
+        if m is None:
+            break
+        ident, ext, fd, brs, err, direction, data = m.groups()
+        flags = (ext == b"true", fd == b"true", brs == b"true", err == b"true")
+        out.append((t_ns, int(ident), *flags, direction == b"rx", data))
+    else:
+        return out
+    return [
+        (
+            t_ns,
+            int(rec["id"]),
+            bool(rec.get("extended", False)),
+            bool(rec.get("fd", False)),
+            bool(rec.get("brs", False)),
+            bool(rec.get("error", False)),
+            rec.get("dir", "rx") == "rx",
+            rec["data"],
+        )
+        for t_ns, rec in log.messages("/can")
+    ]
 
 
 def decoded_frames(log: SessionLog, codec: Codec) -> list[tuple[str, Message | None]]:
