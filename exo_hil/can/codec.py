@@ -56,7 +56,7 @@ import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import cantools
@@ -102,6 +102,9 @@ from exo_hil.can.messages import (
     TorqueCommand,
     TorqueSetpoint,
 )
+
+if TYPE_CHECKING:
+    from exo_hil.can.columns import ColumnDecoder
 
 __all__ = ["SHIPPED_DBCS", "Codec"]
 
@@ -489,6 +492,16 @@ class Codec:
     def message_name(self, frame_id: int) -> str:
         """The DBC name of ``frame_id`` (``UnknownFrameError`` if none)."""
         return self._spec_for(frame_id).name
+
+    def column_decoder(self, frame_id: int) -> ColumnDecoder:
+        """The batch decoder of message ``frame_id`` (:mod:`exo_hil.can.columns`).
+
+        ``UnknownFrameError`` for an id the DBC does not define; ``ValueError`` for a
+        message whose layout the batch decoder does not take (decode it frame by frame).
+        """
+        from exo_hil.can.columns import ColumnDecoder
+
+        return ColumnDecoder(self._spec_for(frame_id))
 
     def counter_monitor(self, window: int | None = None) -> CounterMonitor:
         """A fresh :class:`CounterMonitor` for this profile's counter modulus."""

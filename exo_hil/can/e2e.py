@@ -92,6 +92,12 @@ def crc8_table() -> tuple[int, ...]:
     return _table8(0x1D)
 
 
+def crc16_table() -> tuple[int, ...]:
+    """The 256-entry table of CRC-16/CCITT-FALSE (poly 0x1021):
+    ``crc = (crc << 8) & 0xFFFF ^ table[(crc >> 8) ^ byte]``."""
+    return _table16(0x1021)
+
+
 def e2e_crc_function(data_id: int, *, fd: bool) -> Callable[[bytes | bytearray], int]:
     """``payload -> e2e_crc(data_id, payload, fd=fd)`` with the data id folded in once."""
     head = bytes(((data_id >> 8) & 0xFF, data_id & 0xFF))

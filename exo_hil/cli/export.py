@@ -8,7 +8,7 @@ import can
 import click
 
 from exo_hil.errors import UsageError
-from exo_hil.report.analysis import log_frames
+from exo_hil.report.frames import log_frames
 from exo_hil.report.logfile import read_log
 
 

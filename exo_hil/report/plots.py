@@ -32,10 +32,24 @@ def _figure(n: int, title: str):  # type: ignore[no-untyped-def]
     return fig, [row[0] for row in axes]
 
 
+def fixed_layout(fig, *, top_in: float = 0.55, bottom_in: float = 0.5) -> None:  # type: ignore[no-untyped-def]
+    """Margins in inches, the same for every figure of a kind: room for the two-line
+    joint labels on the left, the title on top and the time axis below.
+    ``tight_layout`` would measure every text first, which costs a third of a figure."""
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(
+        left=0.95 / width,
+        right=1 - 0.2 / width,
+        top=1 - top_in / height,
+        bottom=bottom_in / height,
+        hspace=0.18,
+    )
+
+
 def _finish(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    fixed_layout(fig)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

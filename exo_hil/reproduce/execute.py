@@ -1,4 +1,4 @@
-"""Running the reproduction's sessions: one full HIL session per run, in a process pool.
+"""Running one of the reproduction's sessions and analysing its log.
 
 Each run is :func:`~exo_hil.runtime.runner.run_session` with ``sim="inprocess"`` (the
 in-process loopback bus: drives and plant in the same process, deterministic
@@ -9,14 +9,11 @@ the recorded frames and records, not from the controller's own bookkeeping.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
 import logging
-import multiprocessing
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +39,7 @@ class RunOutcome:
     setpoints: SetpointAudit
     wall_s: float  #: session and analysis
     log_path: Path
+    figures: list[Path] = field(default_factory=list)  #: drawn by the run's worker
 
 
 def spec_config(spec: RunSpec) -> Config:
@@ -90,32 +88,3 @@ def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
     analysis = analyze(session_log)
     setpoints = setpoint_audit(session_log)
     return RunOutcome(spec, cfg, result, analysis, setpoints, time.perf_counter() - start, path)
-
-
-def run_all(
-    specs: Sequence[RunSpec],
-    log_dir: Path,
-    *,
-    jobs: int = 2,
-    reuse: bool = False,
-    on_done: Callable[[RunOutcome], None] | None = None,
-) -> list[RunOutcome]:
-    """Run every spec (``jobs`` processes; 1: in this process); results in spec order."""
-    outcomes: dict[str, RunOutcome] = {}
-    if jobs <= 1:
-        for spec in specs:
-            out = run_one(spec, log_dir, reuse)
-            outcomes[spec.key] = out
-            if on_done is not None:
-                on_done(out)
-    else:
-        # spawn: workers start clean (no inherited bus, PyBullet client or threads)
-        ctx = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
-            futures = {pool.submit(run_one, spec, log_dir, reuse): spec for spec in specs}
-            for fut in concurrent.futures.as_completed(futures):
-                out = fut.result()
-                outcomes[out.spec.key] = out
-                if on_done is not None:
-                    on_done(out)
-    return [outcomes[s.key] for s in specs]

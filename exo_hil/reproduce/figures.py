@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from exo_hil.report.analysis import Analysis
-from exo_hil.report.plots import envelope
+from exo_hil.report.plots import envelope, fixed_layout
 
 _COLOURS = (
     "tab:blue",
@@ -116,7 +116,7 @@ def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
         title_fontsize=7,
     )
     axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
+    fixed_layout(fig)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
@@ -159,7 +159,7 @@ def rms_figure(
     ax.grid(alpha=0.3, axis="y", which="both")
     # below the axes: inside, it would hide the bars of the last joint
     ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.08), frameon=False)
-    fig.tight_layout()
+    fixed_layout(fig, top_in=0.4, bottom_in=0.35 + 0.17 * -(-len(bars) // 4))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)

@@ -171,26 +171,17 @@ class SetpointAudit:
 
 def setpoint_audit(log: SessionLog) -> SetpointAudit:
     """:class:`SetpointAudit` of a session log, decoded with the log's own DBC."""
-    from exo_hil.can.messages import ControlWord, TorqueCommand
-    from exo_hil.report.analysis import AUDIT_TOL, decoded_frames, log_codec, log_config
+    from exo_hil.can.messages import ControlWord
+    from exo_hil.report.analysis import AUDIT_TOL, log_codec, log_config
+    from exo_hil.report.frames import frame_audit
 
     cfg = log_config(log)
-    codec = log_codec(log, cfg)
     nodes = list(cfg.robot.node_ids)
-    index = {node: i for i, node in enumerate(nodes)}
-    enabled: list[list[float]] = [[] for _ in nodes]
-    stops = [0] * len(nodes)
-    for direction, msg in decoded_frames(log, codec):
-        if direction != "tx" or not isinstance(msg, TorqueCommand):
-            continue
-        for sp in msg.setpoints:
-            i = index.get(sp.node)
-            if i is None:
-                continue
-            if sp.control == ControlWord.ENABLE:
-                enabled[i].append(sp.torque_nm)
-            elif sp.control == ControlWord.QUICK_STOP:
-                stops[i] += 1
+    frames = frame_audit(log, log_codec(log, cfg), nodes)
+    enabled = [
+        u[c == ControlWord.ENABLE] for u, c in zip(frames.commanded, frames.control, strict=True)
+    ]
+    stops = [int(np.count_nonzero(c == ControlWord.QUICK_STOP)) for c in frames.control]
     period = cfg.timing.period_s
     lim = cfg.limits
     u_lim = [max(abs(a), b) for a, b in zip(lim.torque_min_nm, lim.torque_max_nm, strict=True)]
@@ -199,7 +190,7 @@ def setpoint_audit(log: SessionLog) -> SetpointAudit:
     ]
     max_u, max_du, vu, vdu = [], [], [], []
     for i in range(len(nodes)):
-        u = np.array(enabled[i])
+        u = enabled[i]
         du = np.abs(np.diff(u)) if len(u) > 1 else np.zeros(1)
         max_u.append(float(np.max(np.abs(u))) if len(u) else 0.0)
         max_du.append(float(np.max(du)))

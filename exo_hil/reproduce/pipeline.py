@@ -1,4 +1,10 @@
-"""The whole reproduction: plan, run, analyse, plot, write ``report.json``/``report.md``."""
+"""The whole reproduction: plan, run, analyse, plot, write ``report.json``/``report.md``.
+
+Runs and figures share one pool of ``jobs`` processes: the runs go in longest first
+(so no long run starts last), each run's own figure is drawn by the worker that ran
+it, and an example's overlay figures start as soon as its last run is analysed, while
+the other examples' runs go on.
+"""
 
 from __future__ import annotations
 
@@ -7,94 +13,167 @@ import json
 import logging
 import multiprocessing
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from exo_hil.reproduce import figures
-from exo_hil.reproduce.execute import RunOutcome, run_all
+from exo_hil.reproduce.execute import RunOutcome, run_one
 from exo_hil.reproduce.paper import EXAMPLES, TABLE2
-from exo_hil.reproduce.plan import ABLATIONS, VARIANTS, plan_runs
+from exo_hil.reproduce.plan import ABLATIONS, VARIANTS, RunSpec, plan_runs
 from exo_hil.reproduce.summary import build_report, render_markdown
 
 log = logging.getLogger(__name__)
+
+#: the variants whose runs get a figure of their own (the paper's Figures 2-6)
+_FIGURE_VARIANTS = ("realistic", "ideal")
+
+FigureJob = Callable[[], list[Path]]
 
 
 def _label(o: RunOutcome) -> str:
     return f"{o.spec.controller} ({o.spec.variant})"
 
 
-def write_figures(outcomes: Sequence[RunOutcome], fig_dir: Path, *, jobs: int = 1) -> list[Path]:
-    """Every figure of the reproduction into ``fig_dir/exN/`` (``jobs`` processes)."""
-    examples = sorted({o.spec.example for o in outcomes})
-    groups = [[o for o in outcomes if o.spec.example == ex] for ex in examples]
-    if jobs <= 1 or len(groups) <= 1:
-        return [p for g in groups for p in _example_figures(g, fig_dir)]
-    # matplotlib is single-threaded and a figure costs ~0.7 s: one process per example
-    ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(min(jobs, len(groups)), mp_context=ctx) as pool:
-        done = pool.map(_example_figures, groups, [fig_dir] * len(groups))
-        return [p for paths in done for p in paths]
+def expected_cost(spec: RunSpec) -> float:
+    """A run's cost relative to a 3-DOF FFDL-MFACC run, for longest-first scheduling
+    (measured per cycle with tools/bench_reproduce.py: 5 joints ~1.15x, the ASMC
+    regressor ~1.6x, PIQP ~1.2x, the envelope rows ~1.1x)."""
+    cost = 1.15 if spec.example == 3 else 1.0
+    cost *= {"asmc": 1.6}.get(spec.controller, 1.0)
+    cost *= {"piqp": 1.2, "envelope": 1.1, "envelope-ideal": 1.1}.get(spec.variant, 1.0)
+    return cost
 
 
-def _example_figures(runs: Sequence[RunOutcome], fig_dir: Path) -> list[Path]:
-    """The figures of one example's runs into ``fig_dir/exN/``."""
+def _run_task(spec: RunSpec, log_dir: Path, reuse: bool, fig_dir: Path | None) -> RunOutcome:
+    """One run (session and analysis), then its own figure when it has one."""
+    out = run_one(spec, log_dir, reuse)
+    if fig_dir is not None and spec.variant in _FIGURE_VARIANTS:
+        ex = EXAMPLES[spec.example]
+        ref = ex.figures.get(spec.controller)
+        title = f"Example {spec.example} ({ex.title}), {spec.variant} drives: {spec.controller}" + (
+            f" (cf. the paper's {ref})" if ref else ""
+        )
+        path = figures.paper_figure(
+            out.analysis, title, fig_dir / f"ex{spec.example}" / f"{spec.key}.png"
+        )
+        out.figures = [path] if path is not None else []
+    return out
+
+
+def _plot_all(analyses: list[Any], out: Path, prefix: str) -> list[Path]:
     from exo_hil.report.plots import plot_all
 
+    return plot_all(analyses, out, prefix=prefix)
+
+
+def _rms(
+    joints: list[str], ours: dict[str, Any], paper: dict[str, Any], title: str, path: Path
+) -> list[Path]:
+    return [figures.rms_figure(joints, ours, paper, title, path)]
+
+
+def overlay_jobs(example: int, runs: Sequence[RunOutcome], fig_dir: Path) -> list[FigureJob]:
+    """The figures of ``example`` that compare several of its runs, one job each."""
+    jobs: list[FigureJob] = []
+    out = fig_dir / f"ex{example}"
+    for variant in _FIGURE_VARIANTS:
+        group = [o for o in runs if o.spec.variant == variant]
+        if not group:
+            continue
+        analyses = [o.analysis for o in group]
+        jobs.append(partial(_plot_all, analyses, out, f"{variant}_controllers_"))
+        ours = {o.spec.controller: o.analysis.rms_velocity_error for o in group}
+        paper = {k: v for k, v in TABLE2.items() if k in ours} if example == 2 else {}
+        title = f"Example {example}, {variant} drives: RMS of the velocity error"
+        jobs.append(
+            partial(_rms, group[0].analysis.joints, ours, paper, title, out / f"{variant}_rms.png")
+        )
+    abl = [o for o in runs if o.spec.variant in ABLATIONS]
+    if abl:
+        group = [o for o in runs if o.spec.controller == "mfacc" and o.spec.variant == "ideal"]
+        group += abl
+        group += [o for o in runs if o.spec.controller == "mfacc" and o.spec.variant == "realistic"]
+        jobs.append(
+            partial(
+                _rms,
+                group[0].analysis.joints,
+                {o.spec.variant: o.analysis.rms_velocity_error for o in group},
+                {},
+                f"Example {example}, FFDL-MFACC: ideal drives plus one realistic ingredient",
+                out / "ablation_rms.png",
+            )
+        )
+    mfacc = [o for o in runs if o.spec.controller == "mfacc" and o.spec.variant not in ABLATIONS]
+    if len(mfacc) > 1:
+        relabelled = [figures.relabel(o.analysis, _label(o)) for o in mfacc]
+        jobs.append(partial(_plot_all, relabelled, out, "mfacc_variants_"))
+    return jobs
+
+
+class _Inline(concurrent.futures.Executor):
+    """An executor that runs each job at once, in this process (``jobs=1``)."""
+
+    def submit(
+        self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any
+    ) -> concurrent.futures.Future[Any]:
+        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except BaseException as err:  # handed to the caller through the future
+            fut.set_exception(err)
+        return fut
+
+
+def _executor(jobs: int) -> concurrent.futures.Executor:
+    if jobs <= 1:
+        return _Inline()
+    # spawn: workers start clean (no inherited bus, PyBullet client or threads)
+    return concurrent.futures.ProcessPoolExecutor(
+        jobs, mp_context=multiprocessing.get_context("spawn")
+    )
+
+
+def run_and_plot(
+    specs: Sequence[RunSpec],
+    log_dir: Path,
+    fig_dir: Path | None,
+    *,
+    jobs: int = 2,
+    reuse: bool = False,
+    on_done: Callable[[RunOutcome], None] | None = None,
+) -> tuple[list[RunOutcome], list[Path]]:
+    """Every run of ``specs`` and (unless ``fig_dir`` is None) every figure; the
+    outcomes in spec order, the figure paths sorted."""
+    outcomes: dict[str, RunOutcome] = {}
     paths: list[Path] = []
-    for example in sorted({o.spec.example for o in runs}):
-        ex = EXAMPLES[example]
-        out = fig_dir / f"ex{example}"
-        for o in runs:
-            if o.spec.variant not in ("realistic", "ideal"):
-                continue
-            ref = ex.figures.get(o.spec.controller)
-            title = (
-                f"Example {example} ({ex.title}), {o.spec.variant} drives: "
-                f"{o.spec.controller}" + (f" (cf. the paper's {ref})" if ref else "")
+    left = Counter(s.example for s in specs)
+    with _executor(jobs) as pool:
+        pending: dict[concurrent.futures.Future[Any], str] = {}
+        for spec in sorted(specs, key=expected_cost, reverse=True):
+            pending[pool.submit(_run_task, spec, log_dir, reuse, fig_dir)] = "run"
+        while pending:
+            done, _ = concurrent.futures.wait(
+                pending, return_when=concurrent.futures.FIRST_COMPLETED
             )
-            p = figures.paper_figure(o.analysis, title, out / f"{o.spec.key}.png")
-            if p is not None:
-                paths.append(p)
-        for variant in ("realistic", "ideal"):
-            group = [o for o in runs if o.spec.variant == variant]
-            if not group:
-                continue
-            paths += plot_all([o.analysis for o in group], out, prefix=f"{variant}_controllers_")
-            ours = {o.spec.controller: o.analysis.rms_velocity_error for o in group}
-            paper = {k: v for k, v in TABLE2.items() if k in ours} if example == 2 else {}
-            paths.append(
-                figures.rms_figure(
-                    group[0].analysis.joints,
-                    ours,
-                    paper,
-                    f"Example {example}, {variant} drives: RMS of the velocity error",
-                    out / f"{variant}_rms.png",
-                )
-            )
-        abl = [o for o in runs if o.spec.variant in ABLATIONS]
-        if abl:
-            group = [o for o in runs if o.spec.controller == "mfacc" and o.spec.variant == "ideal"]
-            group += abl
-            group += [
-                o for o in runs if o.spec.controller == "mfacc" and o.spec.variant == "realistic"
-            ]
-            paths.append(
-                figures.rms_figure(
-                    group[0].analysis.joints,
-                    {o.spec.variant: o.analysis.rms_velocity_error for o in group},
-                    {},
-                    f"Example {example}, FFDL-MFACC: ideal drives plus one realistic ingredient",
-                    out / "ablation_rms.png",
-                )
-            )
-        mfacc = [
-            o for o in runs if o.spec.controller == "mfacc" and o.spec.variant not in ABLATIONS
-        ]
-        if len(mfacc) > 1:
-            relabelled = [figures.relabel(o.analysis, _label(o)) for o in mfacc]
-            paths += plot_all(relabelled, out, prefix="mfacc_variants_")
-    return paths
+            for fut in done:
+                kind = pending.pop(fut)
+                if kind == "figure":
+                    paths += fut.result()
+                    continue
+                out: RunOutcome = fut.result()
+                outcomes[out.spec.key] = out
+                paths += out.figures
+                if on_done is not None:
+                    on_done(out)
+                left[out.spec.example] -= 1
+                if fig_dir is not None and left[out.spec.example] == 0:
+                    runs = [outcomes[s.key] for s in specs if s.example == out.spec.example]
+                    for job in overlay_jobs(out.spec.example, runs, fig_dir):
+                        pending[pool.submit(job)] = "figure"
+    return [outcomes[s.key] for s in specs], sorted(paths)
 
 
 def reproduce(
@@ -118,8 +197,10 @@ def reproduce(
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     specs = plan_runs(examples, variants, duration_s=duration_s)
-    outcomes = run_all(specs, out_dir / "logs", jobs=jobs, reuse=reuse, on_done=on_done)
-    fig_paths = write_figures(outcomes, out_dir / "figures", jobs=jobs) if plots else []
+    fig_dir = out_dir / "figures" if plots else None
+    outcomes, fig_paths = run_and_plot(
+        specs, out_dir / "logs", fig_dir, jobs=jobs, reuse=reuse, on_done=on_done
+    )
     figs = [str(p.relative_to(out_dir)) for p in fig_paths]
     report = build_report(outcomes, wall_s=time.perf_counter() - start, jobs=jobs, figures=figs)
     (out_dir / "report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")

@@ -15,7 +15,7 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from exo_hil.errors import LogFileError
-from exo_hil.report.analysis import log_frames
+from exo_hil.report.frames import log_frames
 from exo_hil.report.logfile import SessionLog, read_log
 from exo_hil.runtime.recorder import SessionRecorder
 

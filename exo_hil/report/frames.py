@@ -1,0 +1,254 @@
+"""The ``/can`` frames of a session log: read, decode, and reduce to the limits audit.
+
+Two ways through the same checks:
+
+- :func:`log_frames` / :func:`decoded_frames`: every record as a python-can message,
+  decoded one by one with :meth:`Codec.decode <exo_hil.can.codec.Codec.decode>`
+  (what ``exo-hil export`` writes, and the reference of the audit);
+- :func:`frame_audit`: the torques the audit needs, decoded per frame id in one batch
+  (:mod:`exo_hil.can.columns`), about ten times faster on a 20 s log. With
+  ``batch=False`` it runs on :func:`decoded_frames` instead; the tests hold the two
+  equal, on real logs and on corrupted ones.
+"""
+
+from __future__ import annotations
+
+import binascii
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+from numpy.typing import NDArray
+
+from exo_hil.can.codec import Codec
+from exo_hil.can.messages import DriveStatus, Message, TorqueCommand
+from exo_hil.errors import FrameError
+from exo_hil.report.logfile import SessionLog
+
+FloatArray = NDArray[np.float64]
+
+#: a ``/can`` record exactly as :class:`~exo_hil.runtime.recorder.SessionRecorder`
+#: writes it; records of any other shape go through the JSON parser
+_CAN_RECORD = re.compile(
+    rb'\{"timestamp":\{"sec":\d+,"nsec":\d+\},"id":(\d+),"extended":(true|false),'
+    rb'"fd":(true|false),"brs":(true|false),"error":(true|false),"dlc":\d+,'
+    rb'"dir":"(rx|tx)","data":"([A-Za-z0-9+/=]*)"\}'
+)
+
+#: (time ns, id, extended, fd, brs, error, rx, base64 data) of one ``/can`` record
+CanFields = tuple[int, int, bool, bool, bool, bool, bool, "bytes | str"]
+
+
+def can_fields(log: SessionLog) -> list[CanFields]:
+    """The fields of every ``/can`` record: by one regex when every record has our
+    recorder's layout, else through JSON."""
+    cached = log.cache.get("can_fields")
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    match = _CAN_RECORD.fullmatch
+    out: list[CanFields] = []
+    for t_ns, text in log.raw("/can"):
+        m = match(text)
+        if m is None:
+            break
+        ident, ext, fd, brs, err, direction, data = m.groups()
+        flags = (ext == b"true", fd == b"true", brs == b"true", err == b"true")
+        out.append((t_ns, int(ident), *flags, direction == b"rx", data))
+    else:
+        log.cache["can_fields"] = out
+        return out
+    out = [
+        (
+            t_ns,
+            int(rec["id"]),
+            bool(rec.get("extended", False)),
+            bool(rec.get("fd", False)),
+            bool(rec.get("brs", False)),
+            bool(rec.get("error", False)),
+            rec.get("dir", "rx") == "rx",
+            rec["data"],
+        )
+        for t_ns, rec in log.messages("/can")
+    ]
+    log.cache["can_fields"] = out
+    return out
+
+
+def _message(fields: CanFields, data: bytes) -> can.Message:
+    t_ns, ident, ext, fd, brs, err, rx, _ = fields
+    return can.Message(
+        timestamp=t_ns * 1e-9,
+        arbitration_id=ident,
+        is_extended_id=ext,
+        is_fd=fd,
+        bitrate_switch=brs,
+        is_error_frame=err,
+        data=data,
+        is_rx=rx,
+    )
+
+
+def log_frames(log: SessionLog) -> list[tuple[str, can.Message]]:
+    """``(direction, frame)`` of every ``/can`` record, as python-can messages."""
+    cached = log.cache.get("frames")
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    b64 = binascii.a2b_base64  # base64.b64decode without its argument checks
+    out = [("rx" if f[6] else "tx", _message(f, b64(f[7]))) for f in can_fields(log)]
+    log.cache["frames"] = out
+    return out
+
+
+def decoded_frames(log: SessionLog, codec: Codec) -> list[tuple[str, Message | None]]:
+    """``(direction, message)`` of every ``/can`` frame, None where it does not decode."""
+    cached = log.cache.get("decoded_frames")
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    out: list[tuple[str, Message | None]] = []
+    decode = codec.decode
+    for direction, frame in log_frames(log):
+        try:
+            msg: Message | None = decode(frame)
+        except FrameError:
+            msg = None
+        out.append((direction, msg))
+    log.cache["decoded_frames"] = out
+    return out
+
+
+@dataclass
+class FrameAudit:
+    """What the limits audits read from the frames, per configured node (in log order)."""
+
+    frames: int  #: ``/can`` records
+    undecodable: int  #: frames that fail any check of the codec
+    commands: int  #: decoded TorqueCommand frames sent by the master (``tx``)
+    statuses: int  #: decoded DriveStatus frames of the configured nodes (``rx``)
+    commanded: list[FloatArray]  #: torque of every command slot of the node
+    control: list[NDArray[np.int64]]  #: the slot's control word (a ControlWord value)
+    applied: list[FloatArray]  #: torque the node's statuses report
+
+
+def frame_audit(
+    log: SessionLog, codec: Codec, nodes: list[int], *, batch: bool = True
+) -> FrameAudit:
+    """:class:`FrameAudit` of ``log`` for ``nodes`` (cached per log)."""
+    key = ("frame_audit", tuple(nodes), batch)
+    cached = log.cache.get(key)  # type: ignore[call-overload]
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    audit = _batch_audit(log, codec, nodes) if batch else _frame_by_frame_audit(log, codec, nodes)
+    log.cache[key] = audit  # type: ignore[index]
+    return audit
+
+
+def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
+    index = {node: i for i, node in enumerate(nodes)}
+    commanded: list[list[float]] = [[] for _ in nodes]
+    control: list[list[int]] = [[] for _ in nodes]
+    applied: list[list[float]] = [[] for _ in nodes]
+    frames = decoded_frames(log, codec)
+    undecodable = n_cmd = n_status = 0
+    for direction, msg in frames:
+        if msg is None:
+            undecodable += 1
+        elif direction == "tx" and isinstance(msg, TorqueCommand):
+            n_cmd += 1
+            for sp in msg.setpoints:
+                if sp.node in index:
+                    commanded[index[sp.node]].append(sp.torque_nm)
+                    control[index[sp.node]].append(int(sp.control))
+        elif direction == "rx" and isinstance(msg, DriveStatus) and msg.node in index:
+            n_status += 1
+            applied[index[msg.node]].append(msg.torque_nm)
+    return FrameAudit(
+        frames=len(frames),
+        undecodable=undecodable,
+        commands=n_cmd,
+        statuses=n_status,
+        commanded=[np.array(c, dtype=float) for c in commanded],
+        control=[np.array(c, dtype=np.int64) for c in control],
+        applied=[np.array(a, dtype=float) for a in applied],
+    )
+
+
+class _Parts:
+    """Per-node pieces (row numbers and values) gathered id by id, joined in log order."""
+
+    def __init__(self, n: int) -> None:
+        self.rows: list[list[NDArray[np.intp]]] = [[] for _ in range(n)]
+        self.values: list[list[list[NDArray[Any]]]] = [[] for _ in range(n)]
+
+    def add(self, i: int, rows: NDArray[np.intp], *values: NDArray[Any]) -> None:
+        self.rows[i].append(rows)
+        self.values[i].append(list(values))
+
+    def join(self, i: int, k: int, dtype: type) -> NDArray[Any]:
+        if not self.rows[i]:
+            return np.zeros(0, dtype=dtype)
+        order = np.argsort(np.concatenate(self.rows[i]), kind="stable")
+        return np.concatenate([v[k] for v in self.values[i]]).astype(dtype)[order]
+
+
+def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
+    fields = can_fields(log)
+    total = len(fields)
+    if total == 0:
+        return _frame_by_frame_audit(log, codec, nodes)
+    _, ident, ext, fd, _, err, rx, data = zip(*fields, strict=True)
+    ids = np.array(ident, dtype=np.int64)
+    # error and extended-id frames never decode (an exo-hil DBC has 11-bit ids only)
+    plain = ~(np.array(ext, dtype=bool) | np.array(err, dtype=bool))
+    decoders = {}
+    for fid in np.unique(ids[plain]).tolist():
+        try:
+            decoders[fid] = codec.column_decoder(fid)
+        except FrameError:  # an id the DBC does not define: none of its frames decodes
+            continue
+        except ValueError:  # a layout the batch decoder does not take
+            return _frame_by_frame_audit(log, codec, nodes)
+    is_rx = np.array(rx, dtype=bool)
+    is_fd = np.array(fd, dtype=bool)
+    payloads = list(map(binascii.a2b_base64, data))
+    index = {node: i for i, node in enumerate(nodes)}
+    cmd, status = _Parts(len(nodes)), _Parts(len(nodes))
+    decoded = n_cmd = n_status = 0
+    for fid, decoder in decoders.items():
+        rows = np.flatnonzero((ids == fid) & plain)
+        cols = decoder.decode([payloads[r] for r in rows], is_fd[rows])
+        decoded += cols.count
+        ok_rows = rows[cols.ok]
+        spec = decoder.spec
+        if spec.kind == "TorqueCommand":
+            tx = ~is_rx[ok_rows]
+            n_cmd += int(np.count_nonzero(tx))
+            for node, tkey, ckey in spec.slot_keys:
+                if node in index:
+                    values = cols.values
+                    cmd.add(index[node], ok_rows[tx], values[tkey][tx], values[ckey][tx])
+        elif spec.kind == "DriveStatus" and spec.node in index:
+            got = is_rx[ok_rows]
+            n_status += int(np.count_nonzero(got))
+            status.add(index[spec.node], ok_rows[got], cols.values["Torque"][got])
+    n = len(nodes)
+    return FrameAudit(
+        frames=total,
+        undecodable=total - decoded,
+        commands=n_cmd,
+        statuses=n_status,
+        commanded=[cmd.join(i, 0, np.float64) for i in range(n)],
+        control=[cmd.join(i, 1, np.int64) for i in range(n)],
+        applied=[status.join(i, 0, np.float64) for i in range(n)],
+    )
+
+
+__all__ = [
+    "CanFields",
+    "FrameAudit",
+    "can_fields",
+    "decoded_frames",
+    "frame_audit",
+    "log_frames",
+]
