@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -46,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         total = time.perf_counter() - start
     load1 = os.getloadavg()
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     runs = report["runs"]
     print(f"{'run':<34} {'cycles':>7} {'µs/cycle':>9} {'run+analysis s':>15}")
     for r in runs:
@@ -58,6 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"µs per cycle: median {statistics.median(per_cycle):.0f}, min {min(per_cycle):.0f}")
     print(f"sum of run+analysis times: {sessions:.1f} s (serial equivalent)")
     print(f"TOTAL wall time: {total:.1f} s   (target <= 180 s)")
+    print(
+        f"CPU: workers {kids.ru_utime + kids.ru_stime:.1f} s, this process "
+        f"{own.ru_utime + own.ru_stime:.1f} s (2 cores: the wall time is at least half the sum)"
+    )
     print(f"load average at start {load0[0]:.2f}, at end {load1[0]:.2f} ({os.cpu_count()} CPUs)")
     return 0
 

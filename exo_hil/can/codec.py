@@ -112,6 +112,10 @@ _log = logging.getLogger(__name__)
 
 SHIPPED_DBCS = ("exo.dbc", "exo_classic.dbc")
 
+#: the codecs built so far in this process, by (source, DBC text, fast)
+_LOADED: dict[tuple[str, str, bool], Codec] = {}
+_LOADED_MAX = 8
+
 _KINDS = {
     "EStop": EStop,
     "Sync": Sync,
@@ -340,8 +344,22 @@ class Codec:
     # -- construction -------------------------------------------------------------
     @classmethod
     def load(cls, dbc: str | os.PathLike[str] = "exo.dbc", *, fast: bool = True) -> Codec:
-        """Load a shipped DBC (``"exo.dbc"``, ``"exo_classic.dbc"``) or a DBC file path."""
+        """Load a shipped DBC (``"exo.dbc"``, ``"exo_classic.dbc"``) or a DBC file path.
+
+        A codec is immutable, so one is built per DBC text and process and shared
+        (building one compiles ~40 message functions: 0.3 s on the development VM).
+        """
         source, text = _read_dbc(dbc)
+        key = (source, text, fast)
+        codec = _LOADED.get(key)
+        if codec is None:
+            codec = _LOADED[key] = cls._build(source, text, fast)
+            if len(_LOADED) > _LOADED_MAX:
+                del _LOADED[next(iter(_LOADED))]  # the oldest
+        return codec
+
+    @classmethod
+    def _build(cls, source: str, text: str, fast: bool) -> Codec:
         try:
             database = cantools.database.load_string(text, database_format="dbc", strict=True)
         except Exception as err:  # cantools raises many types on bad input

@@ -55,12 +55,13 @@ def _finish(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
     return path
 
 
-def envelope(t: FloatArray, y: FloatArray, points: int = 4000) -> tuple[FloatArray, FloatArray]:
+def envelope(t: FloatArray, y: FloatArray, points: int = 2000) -> tuple[FloatArray, FloatArray]:
     """``(t, y)`` thinned for drawing: each bucket of samples keeps its min and its max.
 
-    A 20 s run has 20 000 samples per line, ten or more per pixel of a figure; drawing
-    the min and max of every bucket (in time order) gives the same picture -- every
-    peak, and so every limit violation, stays visible -- at a fraction of the cost.
+    A 20 s run has 20 000 samples per line, more than twenty per pixel column of a
+    figure (the axes are ~850 px wide at 110 dpi); the min and max of 1000 buckets (in
+    time order) give the same picture -- every peak, and so every limit violation,
+    stays visible -- at a fraction of the cost.
     """
     n = len(y)
     if n <= points:

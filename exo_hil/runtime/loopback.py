@@ -33,6 +33,17 @@ class LoopbackBus(can.BusABC):
         msg.timestamp = time.time()
         peer._queue.append(msg)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame; without filters a queued frame is returned at once (the
+        base class's filter and timeout loop costs more than the queue itself)."""
+        if self._filters is None:
+            queue = self._queue
+            if queue:
+                return queue.popleft()
+            if timeout is not None and timeout <= 0:
+                return None
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         queue = self._queue
         if queue:

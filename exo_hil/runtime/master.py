@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import can
 
+from exo_hil.can._fastpath import compile_constructor
 from exo_hil.can.codec import Codec
 from exo_hil.can.e2e import CounterMonitor
 from exo_hil.can.messages import (
@@ -44,6 +45,10 @@ log = logging.getLogger(__name__)
 
 #: frame ids the master accepts (drive -> master); anything else is ignored quietly
 _DRIVE_ID_BASES = (0x080, 0x180, 0x580, 0x700)
+
+#: positional constructors of the command's frozen dataclasses, ~4x faster than theirs
+_make_setpoint = compile_constructor(TorqueSetpoint)
+_make_command = compile_constructor(TorqueCommand)
 
 
 class StatusTimeoutError(SessionError):
@@ -174,12 +179,15 @@ class DriveMaster:
         controls = (
             [control] * len(self.node_ids) if isinstance(control, ControlWord) else list(control)
         )
+        setpoint = _make_setpoint
         setpoints = tuple(
-            TorqueSetpoint(node=node, torque_nm=float(tau), control=ctl)
-            for node, tau, ctl in zip(self.node_ids, torques_nm, controls, strict=True)
+            [
+                setpoint(node, float(tau), ctl)
+                for node, tau, ctl in zip(self.node_ids, torques_nm, controls, strict=True)
+            ]
         )
         counter = self._next("cmd")
-        frames = self.codec.encode(TorqueCommand(counter=counter, setpoints=setpoints))
+        frames = self.codec.encode(_make_command(counter, setpoints))
         if then_sync:
             frames += self.codec.encode(Sync(counter=self._next("sync")))
         self._send_frames(frames)

@@ -143,18 +143,19 @@ class LeanMcapWriter:
     def add_message(
         self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
     ) -> None:
-        """Append one message to the open chunk (flushing the chunk when it is full)."""
+        """Append one message to the open chunk (flushing the chunk when it is full).
+
+        The per-channel counts and the time range of the statistics are taken from
+        each chunk's index when it is flushed, not kept up per message.
+        """
         chunk = self._chunk
         if not chunk:
-            self._chunk_start = log_time
-            self._chunk_end = log_time
+            self._chunk_start = self._chunk_end = log_time
         elif log_time > self._chunk_end:
             self._chunk_end = log_time
         elif log_time < self._chunk_start:
             self._chunk_start = log_time
-        index = self._chunk_index[channel_id]
-        index.append(log_time)
-        index.append(len(chunk))
+        self._chunk_index[channel_id] += (log_time, len(chunk))
         chunk += _MESSAGE.pack(
             Opcode.MESSAGE,
             _MESSAGE_FIELDS + len(data),
@@ -164,12 +165,6 @@ class LeanMcapWriter:
             publish_time,
         )
         chunk += data
-        self._counts[channel_id] += 1
-        if self._message_count == 0:
-            self._start_time = log_time
-        self._message_count += 1
-        if log_time > self._end_time:
-            self._end_time = log_time
         if len(chunk) >= self._chunk_size:
             self.flush_chunk()
 
@@ -189,7 +184,12 @@ class LeanMcapWriter:
         chunk_start, chunk_length = self._record(chunk)
         offsets: dict[int, int] = {}
         index_start = self._offset
+        if self._message_count == 0 or self._chunk_start < self._start_time:
+            self._start_time = self._chunk_start
+        self._end_time = max(self._end_time, self._chunk_end)
         for channel_id, flat in self._chunk_index.items():
+            self._counts[channel_id] += len(flat) // 2
+            self._message_count += len(flat) // 2
             # a MessageIndex record, packed at once from the flat (time, offset) list
             offsets[channel_id] = self._offset
             body = 8 * len(flat)

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import json
 import os
-from base64 import b64encode
+from binascii import b2a_base64 as _b64
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -233,9 +233,10 @@ class SessionRecorder(can.Listener):
         self._add = self._writer.add_message
         self._can_id = self._channels["/can"]
         self._can_seq = 0
-        self._can_heads: dict[tuple[int, bool, bool, bool, bool, int, bool], str] = {}
+        self._can_heads: dict[tuple[int, bool, bool, bool, bool, int, bool], bytes] = {}
         self._stamp_ns = -1
         self._stamp_text = ""
+        self._can_stamp = b""
         self._names = "[" + ",".join(json.dumps(n) for n in joint_names) + "]"
         self._clock_ns = clock_ns
         self.last_ns = 0
@@ -258,6 +259,7 @@ class SessionRecorder(can.Listener):
         if t_ns != self._stamp_ns:
             self._stamp_ns = t_ns
             self._stamp_text = _stamp(t_ns)
+            self._can_stamp = f'{{"timestamp":{self._stamp_text},'.encode()
         return self._stamp_text
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -275,7 +277,7 @@ class SessionRecorder(can.Listener):
         if self.closed:
             return
         t_ns = self._clock_ns() if self._clock_ns is not None else int(msg.timestamp * 1e9)
-        data = bytes(msg.data)
+        data = msg.data
         key = (
             msg.arbitration_id,
             msg.is_extended_id,
@@ -294,10 +296,12 @@ class SessionRecorder(can.Listener):
                 f'"brs":{"true" if msg.bitrate_switch else "false"},'
                 f'"error":{"true" if msg.is_error_frame else "false"},'
                 f'"dlc":{len(data)},"dir":"{"rx" if msg.is_rx else "tx"}","data":"'
-            )
-        payload = f'{{"timestamp":{self._stamp(t_ns)},{head}{b64encode(data).decode()}"}}'
+            ).encode()
+        if t_ns != self._stamp_ns:
+            self._stamp(t_ns)
+        payload = b"".join((self._can_stamp, head, _b64(data, newline=False), b'"}'))
         seq = self._can_seq = self._can_seq + 1
-        self._add(self._can_id, t_ns, payload.encode(), t_ns, seq)
+        self._add(self._can_id, t_ns, payload, t_ns, seq)
         self.messages += 1
         self.last_ns = t_ns
 

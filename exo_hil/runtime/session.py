@@ -375,7 +375,7 @@ class Session:
         except Exception as err:  # any bug in a control law must end in a safe stop
             raise ControllerFaultError(f"controller raised {type(err).__name__}: {err}") from err
         solve_s = time.perf_counter() - t_solve
-        if u.shape != (self.n,) or not np.all(np.isfinite(u)):
+        if u.shape != (self.n,) or not np.isfinite(u).all():
             raise ControllerFaultError(f"controller produced a non-finite command {u.tolist()}")
         # last line of defence: never send a torque outside the configured box
         u = np.minimum(np.maximum(u, self._u_min), self._u_max)

@@ -700,3 +700,14 @@ def codec_frames(codec: Codec, msg: Message) -> list[can.Message]:
         return codec.encode(msg)
     except E.EncodeError:
         return []
+
+
+def test_a_dbc_is_built_once_per_process(tmp_path: Path) -> None:
+    assert Codec.load("exo.dbc") is Codec.load("exo.dbc")
+    assert Codec.load("exo.dbc", fast=False) is not Codec.load("exo.dbc")
+    copy = tmp_path / "copy.dbc"
+    copy.write_text(Codec.load("exo.dbc").dbc_text, encoding="utf-8")
+    other = Codec.load(copy)
+    assert other is not Codec.load("exo.dbc") and other.source != Codec.load("exo.dbc").source
+    copy.write_text(Codec.load("exo_classic.dbc").dbc_text, encoding="utf-8")
+    assert not Codec.load(copy).is_fd  # a changed file is read again

@@ -36,6 +36,10 @@ def test_lean_writer_output_is_read_by_the_mcap_library() -> None:
     assert summary.statistics.message_count == 3000
     assert summary.statistics.channel_message_counts == {a: 2000, b: 1000}
     assert summary.statistics.chunk_count > 1
+    assert (summary.statistics.message_start_time, summary.statistics.message_end_time) == (
+        1000,
+        3999,
+    )
     messages = [json.loads(m.data)["i"] for _, _, m in reader.iter_messages(log_time_order=True)]
     assert messages == list(range(3000))
     assert [x.name for x in reader.iter_attachments()] == ["x.txt"]
