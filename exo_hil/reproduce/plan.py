@@ -117,7 +117,8 @@ def plan_runs(
     *,
     duration_s: float | None = None,
 ) -> list[RunSpec]:
-    """The sessions to run, 5-DOF first (longest first keeps the pool busy)."""
+    """The sessions to run, in report order (the 5-DOF example first; the pipeline
+    schedules them longest first on its own)."""
     wanted = list(variants)
     for v in wanted:
         if v not in VARIANTS:
