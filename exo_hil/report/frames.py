@@ -37,43 +37,57 @@ _CAN_RECORD = re.compile(
     rb'"dir":"(rx|tx)","data":"([A-Za-z0-9+/=]*)"\}'
 )
 
-#: (time ns, id, extended, fd, brs, error, rx, base64 data) of one ``/can`` record
-CanFields = tuple[int, int, bool, bool, bool, bool, bool, "bytes | str"]
+#: (time ns, id, extended, fd, brs, error, rx, payload) of one ``/can`` record
+CanFields = tuple[int, int, bool, bool, bool, bool, bool, bytes]
 
 
 def can_fields(log: SessionLog) -> list[CanFields]:
-    """The fields of every ``/can`` record: by one regex when every record has our
-    recorder's layout, else through JSON."""
+    """The fields of every well-formed ``/can`` record: by one regex when the records
+    have our recorder's layout, else through JSON. A record without an integer id or
+    with a payload that is not base64 is skipped and counted in ``log.undecodable``."""
     cached = log.cache.get("can_fields")
     if cached is not None:
         return cached  # type: ignore[no-any-return]
     match = _CAN_RECORD.fullmatch
+    b64 = binascii.a2b_base64  # base64.b64decode without its argument checks
     out: list[CanFields] = []
+    bad = 0
     for t_ns, text in log.raw("/can"):
         m = match(text)
         if m is None:
             break
         ident, ext, fd, brs, err, direction, data = m.groups()
+        try:
+            payload = b64(data)
+        except binascii.Error:
+            bad += 1
+            continue
         flags = (ext == b"true", fd == b"true", brs == b"true", err == b"true")
-        out.append((t_ns, int(ident), *flags, direction == b"rx", data))
+        out.append((t_ns, int(ident), *flags, direction == b"rx", payload))
     else:
-        log.cache["can_fields"] = out
-        return out
-    out = [
-        (
-            t_ns,
-            int(rec["id"]),
-            bool(rec.get("extended", False)),
-            bool(rec.get("fd", False)),
-            bool(rec.get("brs", False)),
-            bool(rec.get("error", False)),
-            rec.get("dir", "rx") == "rx",
-            rec["data"],
+        return _cache_fields(log, out, bad)
+    out, bad = [], 0
+    for t_ns, rec in log.messages("/can"):
+        ident, data = rec.get("id"), rec.get("data")
+        try:
+            if type(ident) is not int or not isinstance(data, str):
+                raise ValueError(data)
+            payload = b64(data)
+        except (ValueError, binascii.Error):
+            bad += 1
+            continue
+        ext_, fd_, brs_, err_ = (
+            bool(rec.get(k, False)) for k in ("extended", "fd", "brs", "error")
         )
-        for t_ns, rec in log.messages("/can")
-    ]
-    log.cache["can_fields"] = out
-    return out
+        out.append((t_ns, ident, ext_, fd_, brs_, err_, rec.get("dir", "rx") == "rx", payload))
+    return _cache_fields(log, out, bad)
+
+
+def _cache_fields(log: SessionLog, fields: list[CanFields], bad: int) -> list[CanFields]:
+    if bad:
+        log.undecodable["/can"] = log.undecodable.get("/can", 0) + bad
+    log.cache["can_fields"] = fields
+    return fields
 
 
 def _message(fields: CanFields, data: bytes) -> can.Message:
@@ -95,8 +109,7 @@ def log_frames(log: SessionLog) -> list[tuple[str, can.Message]]:
     cached = log.cache.get("frames")
     if cached is not None:
         return cached  # type: ignore[no-any-return]
-    b64 = binascii.a2b_base64  # base64.b64decode without its argument checks
-    out = [("rx" if f[6] else "tx", _message(f, b64(f[7]))) for f in can_fields(log)]
+    out = [("rx" if f[6] else "tx", _message(f, f[7])) for f in can_fields(log)]
     log.cache["frames"] = out
     return out
 
@@ -135,12 +148,12 @@ def frame_audit(
     log: SessionLog, codec: Codec, nodes: list[int], *, batch: bool = True
 ) -> FrameAudit:
     """:class:`FrameAudit` of ``log`` for ``nodes`` (cached per log)."""
-    key = ("frame_audit", tuple(nodes), batch)
-    cached = log.cache.get(key)  # type: ignore[call-overload]
+    key = f"frame_audit {nodes} {'batch' if batch else 'frame by frame'}"
+    cached = log.cache.get(key)
     if cached is not None:
         return cached  # type: ignore[no-any-return]
     audit = _batch_audit(log, codec, nodes) if batch else _frame_by_frame_audit(log, codec, nodes)
-    log.cache[key] = audit  # type: ignore[index]
+    log.cache[key] = audit
     return audit
 
 
@@ -197,7 +210,7 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
     total = len(fields)
     if total == 0:
         return _frame_by_frame_audit(log, codec, nodes)
-    _, ident, ext, fd, _, err, rx, data = zip(*fields, strict=True)
+    _, ident, ext, fd, _, err, rx, payloads = zip(*fields, strict=True)
     ids = np.array(ident, dtype=np.int64)
     # error and extended-id frames never decode (an exo-hil DBC has 11-bit ids only)
     plain = ~(np.array(ext, dtype=bool) | np.array(err, dtype=bool))
@@ -211,7 +224,6 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
             return _frame_by_frame_audit(log, codec, nodes)
     is_rx = np.array(rx, dtype=bool)
     is_fd = np.array(fd, dtype=bool)
-    payloads = list(map(binascii.a2b_base64, data))
     index = {node: i for i, node in enumerate(nodes)}
     cmd, status = _Parts(len(nodes)), _Parts(len(nodes))
     decoded = n_cmd = n_status = 0

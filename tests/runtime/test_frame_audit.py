@@ -124,3 +124,29 @@ def test_the_audit_of_a_clean_log_counts_every_command_and_status(tmp_path: Path
     assert np.allclose(audit.commanded[0], 0.01 * np.arange(100), atol=1e-6)
     assert np.allclose(audit.applied[0], -0.01 * np.arange(100), atol=1e-6)
     assert (audit.control[0] == ControlWord.ENABLE).all()
+
+
+@pytest.mark.parametrize("layout", ["ours", "foreign"])
+def test_malformed_can_records_are_counted_not_fatal(tmp_path: Path, layout: str) -> None:
+    codec = CODECS["exo.dbc"]
+    path = tmp_path / "m.mcap"
+    rec = SessionRecorder(path, ["a"], clock_ns=lambda: 1_000)
+    sync = codec.encode(Sync(3))[0]
+    rec.on_message_received(sync)
+    head = '{"timestamp":{"sec":0,"nsec":1},'
+    if layout == "ours":  # our layout, but the payload is not base64
+        bad = [
+            head + '"id":128,"extended":false,"fd":true,"brs":true,"error":false,"dlc":1,'
+            '"dir":"tx","data":"A"}'
+        ]
+    else:  # another writer's records: no id, a number as data
+        bad = ['{"dir": "rx", "data": "AAE="}', '{"id": 128, "data": 5}']
+    for text in bad:
+        rec._write("/can", 2_000, text)
+    rec.on_message_received(sync)
+    rec.close()
+    log = read_log(path)
+    for batch in (True, False):
+        audit = frame_audit(log, codec, [1], batch=batch)
+        assert (audit.frames, audit.undecodable) == (2, 0)
+    assert log.undecodable == {"/can": len(bad)}
