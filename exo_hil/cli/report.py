@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from exo_hil.report.analysis import Analysis, analyze
+from exo_hil.report.analysis import Analysis, analyze, gc_paused
 from exo_hil.report.logfile import read_log
 
 
@@ -89,7 +89,8 @@ def format_report(analyses: list[Analysis]) -> str:
 @click.option("--no-plots", is_flag=True, help="Skip the figures.")
 def command(logs: tuple[Path, ...], out_dir: Path | None, as_json: bool, no_plots: bool) -> None:
     """Per-joint RMS, limits audit, events and figures of one or more session logs."""
-    analyses = [analyze(read_log(p)) for p in logs]
+    with gc_paused():
+        analyses = [analyze(read_log(p)) for p in logs]
     figures: list[Path] = []
     if not no_plots:
         from exo_hil.report.plots import plot_all

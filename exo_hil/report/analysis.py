@@ -8,9 +8,12 @@ log, and checks |u| and |Δu| per joint against the limits in the log's config.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import gc
 import json
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -105,6 +108,23 @@ class Analysis:
             "events": self.events,
             "bad_messages": self.bad_messages,
         }
+
+
+@contextlib.contextmanager
+def gc_paused() -> Iterator[None]:
+    """Hold the cyclic garbage collector off for a block (restored afterwards).
+
+    Reading and analysing a log allocates a few hundred thousand small objects
+    (records, frames, tuples) and creates no reference cycles: with the collector on,
+    its passes over that growing heap are ~10 % of an analysis (0.15 s a log).
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def log_config(log: SessionLog) -> Config:

@@ -19,7 +19,7 @@ from typing import Any
 
 from exo_hil.config import load_config
 from exo_hil.config.schema import Config
-from exo_hil.report.analysis import Analysis, analyze
+from exo_hil.report.analysis import Analysis, analyze, gc_paused
 from exo_hil.report.logfile import read_log
 from exo_hil.reproduce.metrics import SetpointAudit, setpoint_audit
 from exo_hil.reproduce.plan import RunSpec
@@ -84,7 +84,8 @@ def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
         result = run_session(cfg, RunOptions(log_path=path, sim="inprocess"))
         stored = {"spec": _spec_json(spec), "result": dataclasses.asdict(result)}
         result_path.write_text(json.dumps(stored, indent=1), encoding="utf-8")
-    session_log = read_log(path)
-    analysis = analyze(session_log)
-    setpoints = setpoint_audit(session_log)
+    with gc_paused():
+        session_log = read_log(path)
+        analysis = analyze(session_log)
+        setpoints = setpoint_audit(session_log)
     return RunOutcome(spec, cfg, result, analysis, setpoints, time.perf_counter() - start, path)

@@ -19,6 +19,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from exo_hil.report.analysis import gc_paused
 from exo_hil.reproduce import figures
 from exo_hil.reproduce.execute import RunOutcome, run_one
 from exo_hil.reproduce.paper import EXAMPLES, TABLE2
@@ -56,9 +57,10 @@ def _run_task(spec: RunSpec, log_dir: Path, reuse: bool, fig_dir: Path | None) -
         title = f"Example {spec.example} ({ex.title}), {spec.variant} drives: {spec.controller}" + (
             f" (cf. the paper's {ref})" if ref else ""
         )
-        path = figures.paper_figure(
-            out.analysis, title, fig_dir / f"ex{spec.example}" / f"{spec.key}.png"
-        )
+        with gc_paused():  # matplotlib's artists are freed at the next collection
+            path = figures.paper_figure(
+                out.analysis, title, fig_dir / f"ex{spec.example}" / f"{spec.key}.png"
+            )
         out.figures = [path] if path is not None else []
     return out
 
@@ -66,7 +68,8 @@ def _run_task(spec: RunSpec, log_dir: Path, reuse: bool, fig_dir: Path | None) -
 def _plot_all(analyses: list[Any], out: Path, prefix: str) -> list[Path]:
     from exo_hil.report.plots import plot_all
 
-    return plot_all(analyses, out, prefix=prefix)
+    with gc_paused():
+        return plot_all(analyses, out, prefix=prefix)
 
 
 def _rms(

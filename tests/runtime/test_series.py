@@ -90,3 +90,22 @@ def test_no_run_phase_gives_empty_series(tmp_path: Path) -> None:
     fast = _fast_series(log, 2)
     assert fast is not None and fast.q.shape == (0, 2) and fast.psi_diag == {}
     _same(fast, read_series(log, 2, fast=False))
+
+
+def test_gc_paused_restores_the_collector_state() -> None:
+    import gc
+
+    from exo_hil.report.analysis import gc_paused
+
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), gc_paused():
+        assert not gc.isenabled()
+        raise RuntimeError("inside")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with gc_paused():
+            pass
+        assert not gc.isenabled()  # it was off before: stays off
+    finally:
+        gc.enable()
