@@ -350,6 +350,12 @@ class Codec:
         (building one compiles ~40 message functions: 0.3 s on the development VM).
         """
         source, text = _read_dbc(dbc)
+        return cls.from_text(text, source=source, fast=fast)
+
+    @classmethod
+    def from_text(cls, text: str, *, source: str, fast: bool = True) -> Codec:
+        """The codec of DBC ``text`` (e.g. one attached to a session log); ``source``
+        names it in error messages. Shared per process like :meth:`load`'s."""
         key = (source, text, fast)
         codec = _LOADED.get(key)
         if codec is None:

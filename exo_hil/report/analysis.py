@@ -9,10 +9,7 @@ log, and checks |u| and |Δu| per joint against the limits in the log's config.
 from __future__ import annotations
 
 import contextlib
-import functools
 import gc
-import json
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +22,7 @@ from numpy.typing import NDArray
 from exo_hil.can.codec import Codec
 from exo_hil.config import build_config
 from exo_hil.config.schema import Config
-from exo_hil.errors import ExoHilError, LogFileError
+from exo_hil.errors import DbcError, ExoHilError, LogFileError
 from exo_hil.report.frames import frame_audit
 from exo_hil.report.logfile import SessionLog
 from exo_hil.report.series import Series, read_series
@@ -145,31 +142,17 @@ def log_codec(log: SessionLog, cfg: Config) -> Codec:
         return cached
     name = Path(cfg.bus.dbc).name
     data = log.attachments.get(name)
-    codec = Codec.load(cfg.bus.dbc) if data is None else _attached_codec(name, data)
+    if data is None:
+        codec = Codec.load(cfg.bus.dbc)
+    else:
+        source = f"{name} (attached to {log.path.name})"
+        try:
+            text = data.decode()
+        except UnicodeDecodeError as err:
+            raise DbcError(f"DBC {source!r} cannot be read: {err}") from err
+        codec = Codec.from_text(text, source=source)
     log.cache["codec"] = codec
     return codec
-
-
-@functools.lru_cache(maxsize=8)
-def _attached_codec(name: str, data: bytes) -> Codec:
-    """The codec of an attached DBC, built once per DBC text (a reproduction analyses
-    dozens of logs of the same DBC; loading one costs ~0.3 s). Decoding is stateless."""
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / name
-        path.write_bytes(data)
-        return Codec.load(path)
-
-
-def _first_message(log: SessionLog, topic: str) -> dict[str, Any] | None:
-    """The first message of ``topic`` that is a JSON object (without decoding the rest)."""
-    for _, data in log.raw(topic):
-        try:
-            value = json.loads(data)
-        except ValueError:
-            continue
-        if isinstance(value, dict):
-            return value
-    return None
 
 
 def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
@@ -214,7 +197,7 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         rms_v = rms_q = [float("nan")] * n
     final = log.last("/drives")
     last = final[1] if final else {}
-    first = _first_message(log, "/controller")
+    first = log.first("/controller")
     return Analysis(
         name=log.name,
         path=str(log.path),

@@ -71,19 +71,20 @@ class SessionLog:
         """``(log_time_ns, JSON text)`` pairs of ``topic``, undecoded."""
         return self._raw.get(topic, [])
 
+    def first(self, topic: str) -> dict[str, Any] | None:
+        """The first decodable message of ``topic`` (without decoding the others)."""
+        got = self._decoded.get(topic)
+        if got is not None:
+            return got[0][1] if got else None
+        found = _first_object(self._raw.get(topic, []))
+        return found[1] if found else None
+
     def last(self, topic: str) -> tuple[int, dict[str, Any]] | None:
         """The last decodable message of ``topic`` (without decoding the others)."""
-        if topic in self._decoded:
-            got = self._decoded[topic]
+        got = self._decoded.get(topic)
+        if got is not None:
             return got[-1] if got else None
-        for t, data in reversed(self._raw.get(topic, [])):
-            try:
-                value = json.loads(data)
-            except ValueError:
-                continue
-            if isinstance(value, dict):
-                return t, value
-        return None
+        return _first_object(reversed(self._raw.get(topic, [])))
 
     def messages(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
         """``(log_time_ns, message)`` pairs of ``topic``, in log order."""
@@ -128,6 +129,18 @@ class SessionLog:
         """A short name for tables: the config name and the log file's stem."""
         meta = self.metadata.get("exo_hil.config", {})
         return meta.get("name", self.path.stem)
+
+
+def _first_object(raw: Iterable[tuple[int, bytes]]) -> tuple[int, dict[str, Any]] | None:
+    """The first of ``raw`` that is a JSON object, decoded."""
+    for t, data in raw:
+        try:
+            value = json.loads(data)
+        except ValueError:
+            continue
+        if isinstance(value, dict):
+            return t, value
+    return None
 
 
 def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> SessionLog:

@@ -297,8 +297,7 @@ class SessionRecorder(can.Listener):
                 f'"error":{"true" if msg.is_error_frame else "false"},'
                 f'"dlc":{len(data)},"dir":"{"rx" if msg.is_rx else "tx"}","data":"'
             ).encode()
-        if t_ns != self._stamp_ns:
-            self._stamp(t_ns)
+        self._stamp(t_ns)  # sets _can_stamp
         payload = b"".join((self._can_stamp, head, _b64(data, newline=False), b'"}'))
         seq = self._can_seq = self._can_seq + 1
         self._add(self._can_id, t_ns, payload, t_ns, seq)
