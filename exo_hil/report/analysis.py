@@ -145,7 +145,7 @@ def log_codec(log: SessionLog, cfg: Config) -> Codec:
     if data is None:
         codec = Codec.load(cfg.bus.dbc)
     else:
-        source = f"{name} (attached to {log.path.name})"
+        source = f"{name} (attached to the log)"  # the same for every log: built once
         try:
             text = data.decode()
         except UnicodeDecodeError as err:
