@@ -17,12 +17,20 @@ Rows:
 
 The realtime factor is over the trajectory phase (simulated time / wall time of the
 run phase); the total wall time of the command, including start-up, is shown too.
+
+``CPU per cycle`` splits the cross-process session's processor time between the three
+processes (master, virtual exoskeleton, ``exovcan`` broker). It is the marginal cost:
+the CPU of the full session minus that of a short one, over the cycles between them,
+so start-up (imports, PyBullet, the DBC) cancels out. Lockstep processes can at best
+run side by side, so the sum over the machine's cores is a floor on the wall time of
+a cycle, whatever the scheduling.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -65,6 +73,77 @@ def naive_session(cfg: Config, log: Path) -> SessionResult:
         bus_drives.shutdown()
 
 
+def _cpu_s(pid: int | None) -> float:
+    """User + system CPU of a live process [s] (0 if it is gone)."""
+    if pid is None or pid < 0:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _cross_process_cpu(cfg: Config, log: Path) -> tuple[SessionResult, float, dict[str, float]]:
+    """Run the cross-process session; return it, its wall time and the CPU per process."""
+    from exo_hil.can import vbus
+
+    # a client of our own keeps the broker alive, so its CPU can be read before and after
+    keep = can.Bus(interface="exovcan", channel="bench-keepalive")
+    try:
+        broker = vbus.broker_pid()
+        before = (
+            resource.getrusage(resource.RUSAGE_SELF),
+            resource.getrusage(resource.RUSAGE_CHILDREN),
+            _cpu_s(broker),
+        )
+        t0 = time.perf_counter()
+        res = run_session(cfg, RunOptions(log_path=log, sim="process"))
+        wall = time.perf_counter() - t0
+        after = (
+            resource.getrusage(resource.RUSAGE_SELF),
+            resource.getrusage(resource.RUSAGE_CHILDREN),
+            _cpu_s(broker),
+        )
+    finally:
+        keep.shutdown()
+
+    def used(i: int) -> float:
+        a, b = after[i], before[i]
+        assert isinstance(a, resource.struct_rusage) and isinstance(b, resource.struct_rusage)
+        return (a.ru_utime + a.ru_stime) - (b.ru_utime + b.ru_stime)
+
+    after_b, before_b = after[2], before[2]
+    assert isinstance(after_b, float) and isinstance(before_b, float)
+    cpu = {"master": used(0), "exoskeleton": used(1), "broker": after_b - before_b}
+    return res, wall, cpu
+
+
+def _cpu_rows(
+    short: tuple[SessionResult, dict[str, float]],
+    full: tuple[SessionResult, dict[str, float]],
+    period_s: float,
+) -> list[str]:
+    """The marginal CPU per cycle of each process, and the wall-time floor it sets."""
+    (r0, c0), (r1, c1) = short, full
+    cycles = r1.cycles - r0.cycles
+    if cycles <= 0:
+        return []
+    per = {k: (c1[k] - c0[k]) / cycles * 1e6 for k in c1}
+    total = sum(per.values())
+    cores = os.cpu_count() or 1
+    floor = total / cores
+    lines = [
+        "cross-process CPU per cycle (marginal, start-up excluded): "
+        + ", ".join(f"{k} {v:.0f} µs" for k, v in per.items())
+        + f"; total {total:.0f} µs",
+        f"  floor on {cores} cores: {floor:.0f} µs per cycle = at most"
+        f" {period_s * 1e6 / floor if floor else 0.0:.1f}× real time with perfect overlap"
+        f" (5× needs ≤ {period_s * 1e6 / 5:.0f} µs per cycle)",
+    ]
+    return lines
+
+
 def _row(name: str, res: SessionResult, wall: float, target: str) -> str:
     rf = res.sim_s / wall if wall else 0.0
     run_rf = (res.run_cycles * 1e-3) / res.run_wall_s if res.run_wall_s else 0.0
@@ -92,13 +171,17 @@ def main() -> int:
     print(header)
     print("-" * len(header))
     rows: list[tuple[str, SessionResult, float]] = []
-    for name, sim in (("cross-process", "process"), ("in-process", "inprocess")):
-        t0 = time.perf_counter()
-        res = run_session(cfg, RunOptions(log_path=tmp / f"{sim}.mcap", sim=sim))
-        wall = time.perf_counter() - t0
-        target = "≥ 5× real time (≤ 4 s)" if sim == "process" else "≥ 20× real time"
-        print(_row(name, res, wall, target), flush=True)
-        rows.append((name, res, wall))
+    res, wall, cpu = _cross_process_cpu(cfg, tmp / "process.mcap")
+    print(_row("cross-process", res, wall, "≥ 5× real time (≤ 4 s)"), flush=True)
+    rows.append(("cross-process", res, wall))
+    t0 = time.perf_counter()
+    res = run_session(cfg, RunOptions(log_path=tmp / "inprocess.mcap", sim="inprocess"))
+    wall = time.perf_counter() - t0
+    print(_row("in-process", res, wall, "≥ 20× real time"), flush=True)
+    rows.append(("in-process", res, wall))
+    short_cfg = load_config(None, overrides={"timing.duration_s": min(2.0, args.duration / 4)})
+    short, _, short_cpu = _cross_process_cpu(short_cfg, tmp / "process-short.mcap")
+    cpu_lines = _cpu_rows((short, short_cpu), (rows[0][1], cpu), cfg.timing.period_s)
     t0 = time.perf_counter()
     naive = naive_session(cfg, tmp / "naive.mcap")
     wall = time.perf_counter() - t0
@@ -106,6 +189,8 @@ def main() -> int:
     inproc = rows[1][1]
     if naive.run_wall_s and inproc.run_wall_s:
         print(f"in-process vs naive: {naive.run_wall_s / inproc.run_wall_s:.2f}× faster per cycle")
+    for line in cpu_lines:
+        print(line)
     if not args.skip_realtime:
         rt_cfg = load_config(
             None, overrides={"timing.duration_s": args.realtime_s, "timing.clock": "realtime"}

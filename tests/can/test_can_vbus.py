@@ -127,6 +127,29 @@ def test_in_process_send_recv_own_filters_fd_error_frames(vdir: Path) -> None:
             bus.shutdown()
 
 
+def test_non_waiting_receive_keeps_batch_order_and_filters(vdir: Path) -> None:
+    """``recv(0)`` and leftovers of a batch skip python-can's loop; filters still hold."""
+    a = can.Bus(interface="exovcan", channel="fast")
+    plain = can.Bus(interface="exovcan", channel="fast")
+    filtered = can.Bus(
+        interface="exovcan", channel="fast", can_filters=[{"can_id": 0x101, "can_mask": 0x7FF}]
+    )
+    try:
+        batch = [can.Message(arbitration_id=0x100 + i, is_extended_id=False) for i in range(4)]
+        a.send_batch(batch)
+        first = plain.recv(2)
+        rest = [plain.recv(0.0) for _ in range(3)]
+        got = [m.arbitration_id for m in [first, *rest] if m is not None]
+        assert got == [0x100, 0x101, 0x102, 0x103]
+        assert plain.recv(0.0) is None  # drained: a non-waiting poll returns at once
+        m = filtered.recv(2)
+        assert m is not None and m.arbitration_id == 0x101
+        assert filtered.recv(0.0) is None  # 0x102, 0x103 do not pass the filter
+    finally:
+        for bus in (a, plain, filtered):
+            bus.shutdown()
+
+
 def test_three_processes_exchange_10000_frames_in_one_global_order(vdir: Path) -> None:
     n_peers, counts = 3, [3334, 3333, 3333]
     total = sum(counts)

@@ -94,6 +94,17 @@ class ExoVirtualBus(can.BusABC):
         except OSError as err:
             raise can.CanOperationError(f"exovcan: send failed: {err}") from err
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame. Without filters, a frame left over from a batch datagram, or
+        a poll that must not wait, skips python-can's filter and timeout loop (which
+        costs more than the receive itself); anything else goes through it."""
+        if self._filters is None:
+            if self._backlog:
+                return protocol.unpack_frame(self._backlog.popleft(), self._channel_name)
+            if timeout is not None and timeout <= 0:
+                return self._recv_internal(0.0)[0]
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._backlog:
             return protocol.unpack_frame(self._backlog.popleft(), self._channel_name), False
