@@ -74,3 +74,23 @@ def test_debug_shows_the_traceback(tmp_path: Path) -> None:
 def test_unknown_command_is_a_usage_error() -> None:
     result = CliRunner().invoke(cli, ["frobnicate"])
     assert result.exit_code == 2
+
+
+def test_summary_of_a_session_that_never_ran_shows_no_numbers() -> None:
+    """No cycle, no value: the table says "-" rather than "nan" (limits still shown)."""
+    from exo_hil.cli.run import format_summary
+    from exo_hil.runtime.session import SessionResult
+
+    res = SessionResult(
+        joints=["hip", "knee"],
+        u_limit=[10.0, 10.0],
+        du_limit=[0.02, 0.02],
+        reason="drive(s) [1, 2] did not answer within 5 s",
+        exit_code=5,
+    )
+    text = format_summary(res)
+    assert "nan" not in text
+    hip = next(line for line in text.splitlines() if line.startswith("hip"))
+    assert hip.split() == ["hip", "-", "-", "-", "10.00", "-", "0.020", "0"]
+    done = SessionResult(joints=["hip"], rms_velocity_error=[0.04101], u_limit=[10.0])
+    assert "0.04101" in format_summary(done)

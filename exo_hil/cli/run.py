@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -24,14 +25,17 @@ def format_summary(res: SessionResult) -> str:
     lines.append("-" * len(head))
     for i, name in enumerate(res.joints):
 
-        def get(values: list[float], i: int = i) -> float:
-            return values[i] if i < len(values) else float("nan")
+        def cell(values: list[float], width: int, digits: int, i: int = i) -> str:
+            # a session that ended before its first cycle has no value: "-", not "nan"
+            value = values[i] if i < len(values) else math.nan
+            return f"{'-':>{width}}" if math.isnan(value) else f"{value:>{width}.{digits}f}"
 
         clamps = res.clamps_observed[i] if i < len(res.clamps_observed) else 0
         lines.append(
-            f"{name:<20} {get(res.rms_velocity_error):>12.5f} {get(res.rms_position_error):>12.5f}"
-            f" {get(res.max_abs_u):>8.3f} {get(res.u_limit):>6.2f}"
-            f" {get(res.max_abs_du):>8.4f} {get(res.du_limit):>6.3f} {clamps:>6d}"
+            f"{name:<20} {cell(res.rms_velocity_error, 12, 5)}"
+            f" {cell(res.rms_position_error, 12, 5)}"
+            f" {cell(res.max_abs_u, 8, 3)} {cell(res.u_limit, 6, 2)}"
+            f" {cell(res.max_abs_du, 8, 4)} {cell(res.du_limit, 6, 3)} {clamps:>6d}"
         )
     lines.append("")
     rejected = sum(res.rejected_frames.values())
