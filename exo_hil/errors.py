@@ -68,7 +68,10 @@ class CanLayerError(ExoHilError):
 
 
 class DbcError(CanLayerError, ValueError):
-    """A DBC file that is missing, malformed or fails the lint."""
+    """A DBC file that is missing, malformed or fails the lint (a configuration error:
+    the config names the DBC)."""
+
+    exit_code = 2
 
 
 class FrameError(CanLayerError, ValueError):
@@ -89,3 +92,10 @@ class SessionError(ExoHilError, RuntimeError):
 
 class LogFileError(ExoHilError, OSError):
     """A session log that cannot be read or written."""
+
+
+class LogPathError(LogFileError):
+    """A session log path that cannot be created (a folder, no permission): a usage
+    error, found before the session starts."""
+
+    exit_code = 2

@@ -21,7 +21,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from exo_hil.errors import FirmwareError
+from exo_hil.errors import ConfigError, FirmwareError
 from firmware_sim.models.anthropometry import LinkParams, arm_model, urdf_text
 from firmware_sim.params import PlantParams, joint_values
 
@@ -80,10 +80,20 @@ class PlantError(FirmwareError, RuntimeError):
     """The physics engine could not load or step the model."""
 
 
+class ModelChoiceError(PlantError, ConfigError):
+    """A configuration asking for a model the virtual exoskeleton does not have (a
+    configuration error: exit code 2)."""
+
+    exit_code = 2
+
+
 def plant_links(params: PlantParams, n_joints: int) -> tuple[LinkParams, ...]:
     """The model (:func:`~firmware_sim.models.anthropometry.arm_model`) for ``params``."""
     if n_joints not in (3, 5):
-        raise PlantError(f"the exoskeleton model has 3 or 5 joints, the config asks for {n_joints}")
+        raise ModelChoiceError(
+            f"[robot] joints: the virtual exoskeleton has a 3- or a 5-joint model,"
+            f" the config asks for {n_joints} joints"
+        )
     return arm_model(
         n_joints,
         body_mass_kg=params.body_mass_kg,

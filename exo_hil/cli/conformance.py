@@ -11,6 +11,7 @@ period (so lockstep and realtime drives both work), and runs every check of
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import click
@@ -18,6 +19,7 @@ import click
 from exo_hil.cli.options import config_option, overrides_from
 from exo_hil.config import load_config
 from exo_hil.errors import UsageError
+from exo_hil.output import check_output
 
 _log = logging.getLogger(__name__)
 
@@ -134,6 +136,13 @@ def command(
             )
         return
     ids = select(only.split(",") if only else ())
+    if timing_margin is not None and not (math.isfinite(timing_margin) and timing_margin >= 0):
+        raise UsageError(f"--timing-margin: expected a finite value >= 0 s, got {timing_margin}")
+    outputs = {"the --json file": json_out, "the --junit file": junit_out}
+    for what, path in (("--json", json_out), ("--junit", junit_out)):
+        if path is not None:  # found now, not after minutes of checks
+            others = {k: v for k, v in outputs.items() if not k.startswith(f"the {what} ")}
+            check_output(path, what, not_same_as=others)
     cfg = load_config(
         config_source, overrides=overrides_from(bus__channel=channel, bus__interface=interface)
     )
@@ -171,8 +180,6 @@ def command(
         )
         settings = SuiteSettings()
         if timing_margin is not None:
-            if timing_margin < 0:
-                raise UsageError(f"--timing-margin: expected >= 0 s, got {timing_margin}")
             settings = SuiteSettings(realtime_margin_s=timing_margin)
         suite = run_suite(
             harness, cfg, only=ids, settings=settings, channel=cfg.bus.channel, interface=chosen

@@ -73,6 +73,13 @@ class ExoHilGroup(click.Group):
                 raise
             click.echo(f"exo-hil: error: {err}", err=True)
             ctx.exit(err.exit_code)
+        except OSError as err:  # a file the command had to write or read: one line too
+            state = ctx.obj if isinstance(ctx.obj, CliState) else None
+            if state is not None and state.debug:
+                raise
+            where = f"{err.filename}: " if err.filename else ""
+            click.echo(f"exo-hil: error: {where}{err.strerror or err}", err=True)
+            ctx.exit(1)
 
 
 def _configure_logging(verbose: int) -> None:

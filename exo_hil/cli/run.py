@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from dataclasses import asdict
@@ -13,6 +12,7 @@ import click
 from exo_hil.cli.options import config_option, overrides_from
 from exo_hil.config import load_config
 from exo_hil.config.schema import CLOCKS, CONTROLLERS, QP_BACKENDS, SIM_MODES
+from exo_hil.output import check_output, strict_json, write_whole
 from exo_hil.runtime.session import SessionResult
 
 
@@ -86,7 +86,13 @@ def format_summary(res: SessionResult) -> str:
     default=None,
     help="MCAP session log ['runs/<timestamp>-<config>.mcap'; 'none' for no log].",
 )
-@click.option("--summary-json", type=click.Path(dir_okay=False, path_type=Path), default=None)
+@click.option(
+    "--summary-json",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="PATH",
+    help="Also write the summary, and every figure of the session's result, as JSON.",
+)
 @click.option("--seed", type=int, default=None, help="Seed of every random source.")
 @click.pass_context
 def command(
@@ -133,6 +139,8 @@ def command(
         path = None
     else:
         path = Path(log_path)
+    if summary_json is not None:
+        check_output(summary_json, "--summary-json", not_same_as={"the session log": path})
     opts = RunOptions(log_path=path, sim=cfg.session.sim)
     bar = None
     if sys.stderr.isatty():
@@ -156,10 +164,9 @@ def command(
             bar.render_finish()
     click.echo(format_summary(result))
     if summary_json is not None:
-        summary_json.parent.mkdir(parents=True, exist_ok=True)
         data = asdict(result)
         data["realtime_factor"] = result.realtime_factor
-        summary_json.write_text(json.dumps(data, indent=2), encoding="utf-8")
+        write_whole(summary_json, strict_json(data).encode(), "--summary-json")
     if result.exit_code != 0:
         click.echo(f"exo-hil: error: {result.reason}", err=True)
         ctx.exit(result.exit_code)

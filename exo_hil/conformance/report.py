@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from exo_hil.conformance.model import CheckResult, Status, SuiteResult, _fmt
+from exo_hil.output import write_whole
 
 __all__ = ["format_table", "to_junit", "write_json", "write_junit"]
 
@@ -96,9 +97,7 @@ def to_junit(suite: SuiteResult) -> str:
 
 
 def _write(path: str | os.PathLike[str], text: str) -> None:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(text, encoding="utf-8")
+    write_whole(Path(path), text.encode("utf-8"), "report")
 
 
 def write_junit(suite: SuiteResult, path: str | os.PathLike[str]) -> None:

@@ -34,12 +34,12 @@ import os
 from binascii import b2a_base64 as _b64
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, cast
 
 import can
 import numpy as np
 
-from exo_hil.errors import LogFileError
+from exo_hil.errors import LogFileError, LogPathError
 from exo_hil.runtime.mcap_writer import LeanMcapWriter
 
 _TIME = {
@@ -168,6 +168,50 @@ def _floats(values: Iterable[float]) -> str:
     return json.dumps([float(v) for v in values], allow_nan=True)
 
 
+class _LogFile:
+    """The log's file: the first failed write (disk full, file too large, I/O error)
+    raises one :class:`LogFileError`; every write after it is dropped, so the session
+    can still stop the drives safely and the file keeps what was complete before."""
+
+    def __init__(self, f: IO[bytes], path: Path) -> None:
+        self._f = f
+        self._path = path
+        self.error: OSError | None = None
+
+    def _failed(self, err: OSError) -> LogFileError:
+        self.error = err
+        return LogFileError(
+            f"{self._path}: cannot write the session log ({err.strerror or err}): it ends"
+            " at its last complete chunk"
+        )
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        if self.error is not None:
+            return len(data)
+        try:
+            return self._f.write(data)
+        except OSError as err:
+            raise self._failed(err) from err
+
+    def flush(self) -> None:
+        if self.error is not None:
+            return
+        try:
+            self._f.flush()
+        except OSError as err:
+            raise self._failed(err) from err
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def close(self) -> None:
+        try:
+            self._f.close()
+        except OSError as err:  # the buffered tail could not be written
+            if self.error is None:
+                raise self._failed(err) from err
+
+
 class SessionRecorder(can.Listener):
     """Writes a session's frames and per-cycle records to an MCAP file.
 
@@ -197,22 +241,26 @@ class SessionRecorder(can.Listener):
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            raw: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         except OSError as err:
-            raise LogFileError(f"{self.path}: cannot create the session log: {err}") from err
+            raise LogPathError(
+                f"{self.path}: cannot create the session log: {err.strerror or err}"
+            ) from err
+        self._file = _LogFile(raw, self.path)
+        out = cast(IO[bytes], self._file)  # file-like: write, flush, tell, close
         self._writer: Any
         if reference_writer:
             from mcap.writer import CompressionType, Writer
 
             kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
             self._writer = Writer(
-                self._file,
+                out,
                 chunk_size=chunk_size,
                 compression=kinds.get(compression, CompressionType.NONE),
             )
         else:
             self._writer = LeanMcapWriter(
-                self._file,
+                out,
                 chunk_size=chunk_size,
                 compression="" if compression == "none" else compression,
             )
@@ -338,13 +386,22 @@ class SessionRecorder(can.Listener):
         """python-can Listener hook: same as :meth:`close`."""
         self.close()
 
+    @property
+    def write_error(self) -> OSError | None:
+        """The error that stopped the log being written (None while it is fine)."""
+        return self._file.error
+
     def close(self) -> None:
-        """Finish the file (summary, footer). Safe to call twice."""
+        """Finish the file (summary, footer). Safe to call twice.
+
+        After a write error it only closes the file: the error was raised once,
+        where it happened, and the file ends at its last complete chunk."""
         if self.closed:
             return
         self.closed = True
         try:
-            self._writer.finish()
+            if self._file.error is None:
+                self._writer.finish()
         finally:
             self._file.close()
 

@@ -117,6 +117,20 @@ def _stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None
         proc.wait(timeout_s)
 
 
+def _peer_died(proc: subprocess.Popen[bytes], log_path: Path) -> tuple[int, str] | None:
+    """The exit code and last error line of a virtual exoskeleton that has exited."""
+    code = proc.poll()
+    if code is None or code == 0:
+        return None
+    try:
+        lines = log_path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        lines = []
+    errors = [line for line in lines if "error" in line.lower()]
+    last = (errors or lines or ["(no output)"])[-1].strip()
+    return code, last.removeprefix("exo-hil: error: ")
+
+
 def _attach(recorder: SessionRecorder | NullRecorder, cfg: Config, codec: Codec) -> None:
     text = dump_toml(config_to_dict(cfg))
     recorder.add_metadata("exo_hil.config", {"name": cfg.name, "toml": text})
@@ -154,6 +168,7 @@ def run_session(
     with contextlib.ExitStack() as stack:
         tmpdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="exo-hil-")))
         service: Callable[[], object] | None = None
+        peer: subprocess.Popen[bytes] | None = None
         if opts.sim == "inprocess":
             from exo_hil.runtime.loopback import loopback_pair
             from firmware_sim.exoskeleton import VirtualExoskeleton
@@ -171,8 +186,8 @@ def run_session(
             bus = open_bus(cfg.bus.channel, cfg.bus.interface, fd=codec.is_fd)
             stack.callback(bus.shutdown)
             if opts.sim == "process":
-                proc = _spawn_firmware(cfg, opts, tmpdir)
-                stack.callback(_stop_process, proc)
+                peer = _spawn_firmware(cfg, opts, tmpdir)
+                stack.callback(_stop_process, peer)
         recorder: SessionRecorder | NullRecorder
         if opts.log_path is not None:
             rec = SessionRecorder(
@@ -199,6 +214,15 @@ def run_session(
             recorder.use_clock(session.now_ns)
         with _signals_to(session.interrupt):
             result = session.run()
+        died = _peer_died(peer, opts.firmware_log or tmpdir / "firmware.log") if peer else None
+        if died is not None and result.run_cycles == 0:
+            # the drives "did not answer" because their process never came up: say why
+            code, why = died
+            result.reason = (
+                f"the virtual exoskeleton (exo-hil firmware) exited with code {code}: {why}"
+            )
+            if code == 2:  # its configuration was refused: so is this session's
+                result.exit_code = 2
         result.log_path = str(opts.log_path) if opts.log_path is not None else None
         result.bus_load = load.total
         recorder.event(

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from exo_hil.can.messages import ControlWord, DriveState, FaultBits, Param, StopReason
 from exo_hil.config.schema import Config
 from exo_hil.control import Observation
-from exo_hil.errors import ExoHilError, SessionError
+from exo_hil.errors import ExoHilError, LogFileError, SessionError
 from exo_hil.runtime.clock import Clock, LockstepClock
 from exo_hil.runtime.master import DriveMaster, StatusTimeoutError
 from exo_hil.runtime.trajectory import QuinticMove, Reference, ReferenceRows, therapy_trajectory
@@ -230,6 +230,7 @@ class Session:
         self._psi_diagonal = cfg.log.psi == "diagonal"
         self._drive_states_json = self._states_json()
         self._interrupted = False
+        self._log_error: LogFileError | None = None
         self._sync_pending = False
 
     # ------------------------------------------------------------------ helpers
@@ -237,11 +238,20 @@ class Session:
         """Log time: the session start plus the simulated time of the current cycle."""
         return self._t0_ns + round(self.cycle * self.period_s * 1e9)
 
-    def event(self, level: str, message: str) -> None:
-        """Record an event in the log, the result and the Python log."""
-        self.recorder.event(self.now_ns(), level, message)
+    def event(self, level: str, message: str, *, echo: bool = True) -> None:
+        """Record an event in the log, the result and (``echo``) the Python log.
+
+        Never raises: a log that can no longer be written stops the session at the
+        next cycle (a safe stop, which itself records events)."""
+        try:
+            self.recorder.event(self.now_ns(), level, message)
+        except LogFileError as err:
+            if self._log_error is None:
+                self._log_error = err
+                self._interrupted = True
         self.result.events.append(message)
-        getattr(log, "warning" if level in ("warning", "error", "fatal") else "info")(message)
+        if echo:
+            getattr(log, "warning" if level in ("warning", "error", "fatal") else "info")(message)
 
     def interrupt(self) -> None:
         """Ask the session to stop safely at the next cycle (signal handlers call this)."""
@@ -446,7 +456,7 @@ class Session:
         period = self.period_s
         for k in range(cycles):
             if self._interrupted:
-                raise SessionInterrupted("interrupted: safe stop")
+                raise self._log_error or SessionInterrupted("interrupted: safe stop")
             t = k * period
             t_cycle = time.perf_counter()
             ref, dq_next = refs.at(k)
@@ -579,6 +589,13 @@ class Session:
             self._fail(SessionInterrupted("interrupted (Ctrl-C): safe stop"))
         except ExoHilError as err:
             self._fail(err)
+        except Exception as err:  # a bug anywhere in the loop must still stop the drives
+            log.debug("internal error in the %s phase", self.phase, exc_info=True)
+            self._fail(
+                SessionError(
+                    f"internal error in the {self.phase} phase: {type(err).__name__}: {err}"
+                )
+            )
         finally:
             gc.unfreeze()
             self.result.wall_s = time.perf_counter() - start
@@ -631,7 +648,8 @@ class Session:
         if isinstance(err, StatusTimeoutError) or self.phase != "startup" or self.cycle > 0:
             self.safe_stop(str(err))
         else:
-            self.event("error", f"session did not start: {err}")
+            # the caller reports the reason itself: once on the console is enough
+            self.event("error", f"session did not start: {err}", echo=False)
 
     def _summarise(self) -> None:
         res, lg = self.result, self.log
