@@ -91,7 +91,7 @@ def format_summary(res: SessionResult) -> str:
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
     metavar="PATH",
-    help="Also write the summary, and every figure of the session's result, as JSON.",
+    help="Also write every number of the session's result as JSON to PATH.",
 )
 @click.option("--seed", type=int, default=None, help="Seed of every random source.")
 @click.pass_context
@@ -113,9 +113,10 @@ def command(
 
     By default the virtual exoskeleton is started as its own process on the bus,
     the session runs the paper's Example 3 (5 joints, FFDL-MFACC, 20 s) in lockstep,
-    prints a summary and writes an MCAP log. Exit codes: 0 completed, 2 usage or
-    config error, 4 drive fault, 5 drive timeout, 6 E2E error burst, 7 controller
-    fault, 8 drive settings refused, 3 schedule over the bus-load budget, 130 interrupted.
+    prints a summary and writes an MCAP log. Exit codes: 0 completed, 1 any other
+    error (e.g. the log could not be written), 2 usage or config error, 3 schedule
+    over the bus-load budget, 4 drive fault, 5 drive timeout, 6 E2E error burst,
+    7 controller fault, 8 drive settings refused, 130 interrupted.
     """
     from exo_hil.runtime.runner import RunOptions, default_log_path, run_session
 
