@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
+from types import FrameType
 
 import click
 
@@ -75,18 +77,34 @@ def command(
     def done(out: RunOutcome) -> None:
         r = out.result
         status = "completed" if r.exit_code == 0 else f"stopped: {r.reason}"
+        if reuse:  # say which sessions were not taken from the folder, and why
+            status += " (log reused)" if out.reused else f" (ran again: {out.rerun_because})"
         click.echo(f"{out.spec.key:<28} {out.wall_s:6.1f} s  {status}", err=True)
 
-    report = reproduce(
-        examples,
-        out_dir,
-        jobs=jobs,
-        variants=variants or VARIANTS,
-        duration_s=duration,
-        plots=not no_plots,
-        reuse=reuse,
-        on_done=done,
-    )
+    def terminate(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt  # SIGTERM (a CI timeout, kill): stop as Ctrl-C does
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        report = reproduce(
+            examples,
+            out_dir,
+            jobs=jobs,
+            variants=variants or VARIANTS,
+            duration_s=duration,
+            plots=not no_plots,
+            reuse=reuse,
+            on_done=done,
+        )
+    except KeyboardInterrupt:
+        click.echo(
+            f"exo-hil: error: interrupted: the reproduction stopped, no report written; the"
+            f" finished runs are in {out_dir / 'logs'} (--reuse takes them up again)",
+            err=True,
+        )
+        ctx.exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     checks = report["checks"]
     click.echo(f"report: {out_dir / 'report.md'}")
     click.echo(f"json:   {out_dir / 'report.json'}")

@@ -40,6 +40,9 @@ class RunOutcome:
     wall_s: float  #: session and analysis
     log_path: Path
     figures: list[Path] = field(default_factory=list)  #: drawn by the run's worker
+    #: with ``reuse``: why the session was run again ("" when its log was reused)
+    rerun_because: str = ""
+    reused: bool = False
 
 
 def spec_config(spec: RunSpec) -> Config:
@@ -53,17 +56,25 @@ def _spec_json(spec: RunSpec) -> dict[str, Any]:
     return data
 
 
-def _reusable(spec: RunSpec, path: Path, result_path: Path) -> SessionResult | None:
-    """The stored result of an earlier run of the very same spec, if there is one."""
-    if not (path.is_file() and result_path.is_file()):
-        return None
+def _reusable(spec: RunSpec, path: Path, result_path: Path) -> SessionResult | str:
+    """The stored result of an earlier run of the very same spec, or why there is none.
+
+    An interrupted session (Ctrl-C, SIGTERM: exit 130) is not a result of its spec: it
+    is run again. A safe stop (a drive fault, say) is one, and is reused."""
+    if not path.is_file():
+        return "no log of it"
+    if not result_path.is_file():
+        return "no result file next to its log (the session did not finish)"
     try:
         stored = json.loads(result_path.read_text(encoding="utf-8"))
         if stored.get("spec") != _spec_json(spec):
-            return None
-        return SessionResult(**stored["result"])
-    except (OSError, ValueError, TypeError, KeyError):
-        return None
+            return "its log is of other settings (another duration or config)"
+        result = SessionResult(**stored["result"])
+    except (OSError, ValueError, TypeError, KeyError) as err:
+        return f"its result file is unreadable ({err})"
+    if result.exit_code == 130:
+        return "its session was interrupted"
+    return result
 
 
 def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
@@ -79,8 +90,12 @@ def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
     path = log_dir / f"{spec.key}.mcap"
     result_path = log_dir / f"{spec.key}.result.json"
     log_dir.mkdir(parents=True, exist_ok=True)
-    result = _reusable(spec, path, result_path) if reuse else None
-    if result is None:
+    found = _reusable(spec, path, result_path) if reuse else ""
+    if isinstance(found, SessionResult):
+        result = found
+    else:
+        # the result file goes last: a log without one is known to be unfinished
+        result_path.unlink(missing_ok=True)
         result = run_session(cfg, RunOptions(log_path=path, sim="inprocess"))
         stored = {"spec": _spec_json(spec), "result": dataclasses.asdict(result)}
         result_path.write_text(json.dumps(stored, indent=1), encoding="utf-8")
@@ -88,4 +103,7 @@ def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
         session_log = read_log(path)
         analysis = analyze(session_log)
         setpoints = setpoint_audit(session_log)
-    return RunOutcome(spec, cfg, result, analysis, setpoints, time.perf_counter() - start, path)
+    outcome = RunOutcome(spec, cfg, result, analysis, setpoints, time.perf_counter() - start, path)
+    outcome.reused = isinstance(found, SessionResult)
+    outcome.rerun_because = found if isinstance(found, str) else ""
+    return outcome

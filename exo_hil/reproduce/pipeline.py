@@ -9,9 +9,12 @@ the other examples' runs go on.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import json
 import logging
 import multiprocessing
+import os
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -130,13 +133,46 @@ class _Inline(concurrent.futures.Executor):
         return fut
 
 
+def _exit_with_parent(parent: int, period_s: float = 0.5) -> None:
+    """Worker initializer: end this worker when the reproduction's process is gone
+    (killed without cleaning up), instead of running sessions nobody will read."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(period_s)
+            if os.getppid() != parent:
+                os._exit(130)
+
+    threading.Thread(target=watch, name="exo-hil-parent-watch", daemon=True).start()
+
+
 def _executor(jobs: int) -> concurrent.futures.Executor:
     if jobs <= 1:
         return _Inline()
     # spawn: workers start clean (no inherited bus, PyBullet client or threads)
     return concurrent.futures.ProcessPoolExecutor(
-        jobs, mp_context=multiprocessing.get_context("spawn")
+        jobs,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_exit_with_parent,
+        initargs=(os.getpid(),),
     )
+
+
+def _abandon(pool: concurrent.futures.Executor) -> None:
+    """Stop at once: drop the queued jobs and end the running ones (an interrupt).
+    The runs being made are lost; their logs stay truncated, without a result file,
+    so ``--reuse`` runs them again."""
+    # ProcessPoolExecutor's own table of workers (shutdown clears it: take it first)
+    workers = dict(getattr(pool, "_processes", None) or {})
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in list(workers.values()):
+        with contextlib.suppress(Exception):
+            # SIGKILL: a worker's session would take SIGTERM as a request for a safe
+            # stop and carry on with the next job; its drives are virtual, in-process
+            proc.kill()
+    for proc in list(workers.values()):
+        with contextlib.suppress(Exception):
+            proc.join(5.0)
 
 
 def run_and_plot(
@@ -153,7 +189,8 @@ def run_and_plot(
     outcomes: dict[str, RunOutcome] = {}
     paths: list[Path] = []
     left = Counter(s.example for s in specs)
-    with _executor(jobs) as pool:
+    pool = _executor(jobs)
+    try:
         pending: dict[concurrent.futures.Future[Any], str] = {}
         for spec in sorted(specs, key=expected_cost, reverse=True):
             pending[pool.submit(_run_task, spec, log_dir, reuse, fig_dir)] = "run"
@@ -176,6 +213,10 @@ def run_and_plot(
                     runs = [outcomes[s.key] for s in specs if s.example == out.spec.example]
                     for job in overlay_jobs(out.spec.example, runs, fig_dir):
                         pending[pool.submit(job)] = "figure"
+    except BaseException:  # Ctrl-C, SIGTERM, a failed job: no orphan keeps running
+        _abandon(pool)
+        raise
+    pool.shutdown(wait=True)
     return [outcomes[s.key] for s in specs], sorted(paths)
 
 

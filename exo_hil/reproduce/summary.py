@@ -20,7 +20,7 @@ from typing import Any
 
 from exo_hil.reproduce import metrics
 from exo_hil.reproduce.execute import RunOutcome
-from exo_hil.reproduce.paper import EXAMPLES, TABLE2
+from exo_hil.reproduce.paper import DURATION_S, EXAMPLES, TABLE2
 from exo_hil.reproduce.plan import ABLATION_EXAMPLE, ABLATIONS
 
 
@@ -256,6 +256,8 @@ def build_report(
         "wall_s": wall_s,
         "jobs": jobs,
         "cycles_total": sum(o.result.cycles for o in outcomes),
+        "duration_s": sorted({o.config.timing.duration_s for o in outcomes}),
+        "paper_duration_s": DURATION_S,
         "checks": claims(outcomes),
         "table2": table2(outcomes),
         **comparisons(outcomes),
@@ -302,7 +304,17 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"frames): {c['applied_max_abs_du']:.4f} N·m.",
         "",
     ]
-    if "ex2_ideal_mfacc_at_or_below_paper" in c:
+    durations = report.get("duration_s", [DURATION_S])
+    shortened = any(d != report.get("paper_duration_s", DURATION_S) for d in durations)
+    if shortened:
+        lines += [
+            f"> **Shortened runs** ({', '.join(f'{d:g} s' for d in durations)} instead of the"
+            f" paper's {DURATION_S:g} s, `--duration`): the RMS values below are not comparable"
+            " with the paper's Table 2, whose column is shown for reference only, and the"
+            " comparison with it is left out. The limits audit holds as for full runs.",
+            "",
+        ]
+    if "ex2_ideal_mfacc_at_or_below_paper" in c and not shortened:
         lines += [
             "Example 2, ideal drives: FFDL-MFACC at or below the paper's RMS per joint: "
             f"{c['ex2_ideal_mfacc_at_or_below_paper']}; ASMC/MFACC RMS ratio "

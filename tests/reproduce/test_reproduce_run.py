@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 from click.testing import CliRunner
@@ -60,3 +64,70 @@ def test_cli_writes_report_and_figures(tmp_path: Path) -> None:
     assert "limit violations: 0" in result.output
     report = _check_report(out, runs=3)
     assert {r["controller"] for r in report["runs"]} == {"mfacc", "observer-mfac", "mfac"}
+    assert report["duration_s"] == [0.2]
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "Shortened runs" in md and "at or below the paper" not in md
+    # --reuse takes up every finished run and says so; an interrupted one runs again
+    stored = out / "logs" / "ex1-mfac-ideal.result.json"
+    data = json.loads(stored.read_text(encoding="utf-8"))
+    data["result"]["exit_code"] = 130
+    stored.write_text(json.dumps(data), encoding="utf-8")
+    again = CliRunner().invoke(
+        command,
+        [
+            *("--example", "1", "--variant", "ideal", "--no-plots", "--reuse"),
+            *("--duration", "0.2", "--jobs", "1", "--out", str(out)),
+        ],
+    )
+    assert again.exit_code == 0, again.output
+    lines = {line.split()[0]: line for line in again.output.splitlines() if " s  " in line}
+    assert "(log reused)" in lines["ex1-mfacc-ideal"]
+    assert "(ran again: its session was interrupted)" in lines["ex1-mfac-ideal"]
+    longer = CliRunner().invoke(
+        command,
+        [
+            *("--example", "1", "--variant", "ideal", "--no-plots", "--reuse"),
+            *("--duration", "0.3", "--jobs", "1", "--out", str(out)),
+        ],
+    )
+    assert longer.exit_code == 0, longer.output
+    assert longer.output.count("(ran again: its log is of other settings") == 3
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def test_sigterm_stops_the_reproduction_and_its_workers(tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "exo_hil", "reproduce", "--example", "1", "--no-plots"]
+    cmd += ["--variant", "ideal", "--duration", "3", "--jobs", "2", "--out", str(tmp_path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    workers: list[int] = []
+    while time.monotonic() < deadline and len(workers) < 2:
+        time.sleep(0.2)
+        workers = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
+    assert len(workers) == 2, "the worker processes did not start"
+    time.sleep(1.0)  # both are inside a session now
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "interrupted: the reproduction stopped" in err
+    time.sleep(0.5)
+    assert [w for w in workers if Path(f"/proc/{w}").exists()] == []
+    assert not (tmp_path / "report.json").exists()
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
