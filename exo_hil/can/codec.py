@@ -50,6 +50,7 @@ from __future__ import annotations
 import enum
 import importlib.resources
 import logging
+import math
 import os
 import re
 import struct
@@ -512,6 +513,18 @@ class Codec:
         if spec is None:
             raise EncodeError(f"no {name} message for node {node} in DBC {self.source!r}")
         return spec.frame_id
+
+    def torque_range(self, node: int) -> tuple[str, float, float]:
+        """The command torque signal of ``node``'s slot and the range it can carry
+        (name, minimum, maximum in N·m); ``EncodeError`` if no frame has the slot."""
+        spec = self._cmd_by_node.get(node)
+        if spec is None:
+            raise EncodeError(f"no TorqueCommand slot for node {node} in DBC {self.source!r}")
+        key = self._slot_keys[node][0]
+        sig = spec.db_message.get_signal_by_name(key)
+        lo = -math.inf if sig.minimum is None else float(sig.minimum)
+        hi = math.inf if sig.maximum is None else float(sig.maximum)
+        return f"{spec.name}.{key}", lo, hi
 
     def message_name(self, frame_id: int) -> str:
         """The DBC name of ``frame_id`` (``UnknownFrameError`` if none)."""

@@ -13,6 +13,8 @@ E005   every signal of a command message (sent by ``Master``) has a range
 E006   E2E header present: ``CRC`` at bit 0 (16 bits on FD, 8 on classic)
        and ``Counter`` (8 bits on FD, 4 on classic)
 E007   all messages of a database use the same frame format
+E008   a signal's declared range fits its bits at its scale and offset (a
+       range the raw value cannot reach is a value that cannot be sent)
 W001   a cyclic message (Sync, TorqueCommand, DriveStatus, Heartbeat)
        without ``GenMsgCycleTime``
 W002   a signal of a non-command message without a range
@@ -24,7 +26,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["FD_PAYLOAD_SIZES", "LintIssue", "format_issues", "lint"]
+from exo_hil.errors import DbcError
+
+__all__ = [
+    "FD_PAYLOAD_SIZES",
+    "LintIssue",
+    "format_issues",
+    "lint",
+    "lint_errors",
+    "representable_range",
+    "require_clean",
+]
 
 FD_PAYLOAD_SIZES = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 _CYCLIC = ("Sync", "TorqueCommand", "DriveStatus", "Heartbeat")
@@ -60,6 +72,18 @@ def _bits(sig: Any) -> set[int]:
     return out
 
 
+def representable_range(sig: Any) -> tuple[float, float] | None:
+    """The physical values an integer signal's raw bits can carry (None for floats)."""
+    if sig.is_float:
+        return None
+    if sig.is_signed:
+        raw = (-(2 ** (sig.length - 1)), 2 ** (sig.length - 1) - 1)
+    else:
+        raw = (0, 2**sig.length - 1)
+    ends = sorted(r * sig.scale + sig.offset for r in raw)
+    return ends[0], ends[1]
+
+
 def lint(database: Any) -> list[LintIssue]:
     """Check a ``cantools.database.can.Database``; an empty list means clean."""
     issues: list[LintIssue] = []
@@ -93,6 +117,19 @@ def lint(database: Any) -> list[LintIssue]:
                 used.setdefault(b, s.name)
             if s.name in ("CRC", "Counter"):
                 continue
+            reach = representable_range(s)
+            if reach is not None and s.minimum is not None and s.maximum is not None:
+                lo, hi = reach
+                slack = abs(s.scale) * 1e-6
+                if s.minimum < lo - slack or s.maximum > hi + slack:
+                    add(
+                        "E008",
+                        m.name,
+                        s.name,
+                        f"range [{s.minimum:g}|{s.maximum:g}] does not fit"
+                        f" {s.length} {'signed' if s.is_signed else 'unsigned'} bits at scale"
+                        f" {s.scale:g}, offset {s.offset:g} (they carry [{lo:g}|{hi:g}])",
+                    )
             if s.minimum is None or s.maximum is None:
                 if "Master" in (m.senders or []):
                     add("E005", m.name, s.name, "command signal without a range ([0|0])")
@@ -109,6 +146,21 @@ def lint(database: Any) -> list[LintIssue]:
         if m.name.split("_")[0] in _CYCLIC and not m.cycle_time:
             add("W001", m.name, "", "cyclic message without GenMsgCycleTime")
     return issues
+
+
+def lint_errors(issues: list[LintIssue], source: str) -> DbcError | None:
+    """The error to raise for the E… issues of DBC ``source`` (None if there are none)."""
+    errors = [i for i in issues if i.is_error]
+    if not errors:
+        return None
+    return DbcError(f"DBC {source} fails the lint: {errors[0]} ({len(errors)} error(s))")
+
+
+def require_clean(database: Any, source: str) -> None:
+    """Raise :class:`DbcError` if ``database`` has a lint error (warnings pass)."""
+    err = lint_errors(lint(database), source)
+    if err is not None:
+        raise err
 
 
 def format_issues(issues: list[LintIssue]) -> str:

@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from exo_hil.errors import ConfigError, DbcError
+from exo_hil.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ def command(
     status per joint) plus heartbeats; fails (exit 3) above the budget."""
     from exo_hil.can.busload import analyze_schedule
     from exo_hil.can.codec import Codec
-    from exo_hil.can.lint import lint
+    from exo_hil.can.lint import lint, lint_errors
 
     s = _settings(config_source)
     codec = Codec.load(dbc or s.dbc)
@@ -115,7 +115,7 @@ def command(
             click.echo(f"lint {codec.source}: {len(issues)} issue(s)")
             for issue in issues:
                 click.echo(f"  {issue}")
-    errors = [i for i in issues if i.is_error]
-    if errors:
-        raise DbcError(f"DBC {codec.source} fails the lint: {errors[0]} ({len(errors)} error(s))")
+    err = lint_errors(issues, codec.source)
+    if err is not None:
+        raise err
     report.check()

@@ -23,9 +23,11 @@ from types import FrameType
 import can
 
 from exo_hil.can.codec import Codec
+from exo_hil.can.errors import EncodeError
+from exo_hil.can.lint import require_clean
 from exo_hil.config import config_to_dict, dump_toml
 from exo_hil.config.schema import Config
-from exo_hil.errors import ExoHilError, SessionError
+from exo_hil.errors import ConfigRangeError, ExoHilError, SessionError
 from exo_hil.runtime.clock import make_clock
 from exo_hil.runtime.controllers import build_controller
 from exo_hil.runtime.master import DriveMaster
@@ -131,6 +133,25 @@ def _peer_died(proc: subprocess.Popen[bytes], log_path: Path) -> tuple[int, str]
     return code, last.removeprefix("exo-hil: error: ")
 
 
+def check_limits_fit(cfg: Config, codec: Codec) -> None:
+    """Refuse a DBC with a lint error, and torque limits that its command frames
+    cannot carry: a setpoint outside its signal's range would fail to encode
+    mid-session (a safe stop) instead of being refused before the drives are enabled."""
+    require_clean(codec.database, codec.source)
+    for i, node in enumerate(cfg.robot.node_ids):
+        try:
+            signal, lo, hi = codec.torque_range(node)
+        except EncodeError as err:
+            raise ConfigRangeError(f"[robot] node_ids: {err}") from err
+        low, high = cfg.limits.torque_min_nm[i], cfg.limits.torque_max_nm[i]
+        if low < lo or high > hi:
+            raise ConfigRangeError(
+                f"[limits] torque_min_nm/torque_max_nm: joint {i + 1} ({cfg.robot.joints[i]})"
+                f" allows [{low:g}, {high:g}] N·m, but {signal} of DBC {cfg.bus.dbc}"
+                f" carries only [{lo:g}, {hi:g}] N·m"
+            )
+
+
 def _attach(recorder: SessionRecorder | NullRecorder, cfg: Config, codec: Codec) -> None:
     text = dump_toml(config_to_dict(cfg))
     recorder.add_metadata("exo_hil.config", {"name": cfg.name, "toml": text})
@@ -154,6 +175,7 @@ def run_session(
     from exo_hil.can.busload import analyze_schedule
 
     codec = Codec.load(cfg.bus.dbc)
+    check_limits_fit(cfg, codec)
     # a schedule that the bus cannot carry fails in ways no unit test shows: refuse it
     load = analyze_schedule(
         codec,

@@ -72,3 +72,25 @@ def test_missing_cycle_time_warns() -> None:
     issues = lint(cantools.database.load_string(text, database_format="dbc", strict=False))
     assert [str(i) for i in issues] == ["W001 Sync: cyclic message without GenMsgCycleTime"]
     assert not issues[0].is_error
+
+
+def test_a_range_its_bits_cannot_carry() -> None:
+    # 8 signed bits at 0.001 N·m carry ±0.128 N·m, not the declared ±30
+    narrow = FD_TEXT.replace(
+        "Node1_Torque : 24|16@1- (0.001,0) [-30|30]", "Node1_Torque : 24|8@1- (0.001,0) [-30|30]"
+    )
+    assert narrow != FD_TEXT
+    assert "E008" in _codes(narrow)
+    # the same 16 bits with a scale that carries the range are clean; one step short is not
+    wide = FD_TEXT.replace(
+        "Node1_Torque : 24|16@1- (0.001,0) [-30|30]", "Node1_Torque : 24|16@1- (0.001,0) [-32|32]"
+    )
+    assert "E008" not in _codes(wide)  # 16 bits: ±32.767 N·m
+    over = wide.replace("[-32|32]", "[-33|33]")
+    assert "E008" in _codes(over)
+    unsigned = FD_TEXT.replace(
+        ' SG_ State : 96|8@1+ (1,0) [0|4] "" Master',
+        ' SG_ State : 96|8@1+ (1,0) [0|300] "" Master',
+        1,
+    )
+    assert unsigned != FD_TEXT and "E008" in _codes(unsigned)  # 8 unsigned bits: 0..255
