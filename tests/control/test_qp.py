@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from exo_hil.control import ClipSolver, HildrethSolver, PiqpSolver, QPStatus, make_qp_solver
@@ -80,6 +80,7 @@ box_case = st.tuples(
 
 @settings(max_examples=60, deadline=None)
 @given(box_case)
+@example((4, 0.25, 4_290_292_575))  # PIQP 1.1e-5 off an almost inactive bound
 def test_backends_agree_on_paper_box_problem(case: tuple[int, float, int]) -> None:
     n, c, seed = case
     rng = np.random.default_rng(seed)
@@ -95,9 +96,21 @@ def test_backends_agree_on_paper_box_problem(case: tuple[int, float, int]) -> No
     x_p = PiqpSolver().solve(P, q, G, h)
     x_c = ClipSolver().solve(P, q, G, h)
     x_pb = PiqpSolver().solve(P, q, np.zeros((0, n)), np.zeros(0), x_lb=lb, x_ub=ub)
-    for res in (x_h, x_p, x_c, x_pb):
+    for res in (x_h, x_c):
         assert res.status is QPStatus.SOLVED
         np.testing.assert_allclose(res.x, expected, rtol=0, atol=1e-9)
+
+    def cost(x: np.ndarray) -> float:
+        return float(0.5 * x @ P @ x + q @ x)
+
+    # an interior point is exact in the cost, not always in x: where a bound is active
+    # with a tiny multiplier z, complementarity s·z <= eps leaves a slack s = eps / z
+    # (seen: 1.1e-5 N·m off a bound whose multiplier was 5e-6, cost 1.4e-11 above)
+    for res in (x_p, x_pb):
+        assert res.status is QPStatus.SOLVED
+        assert np.all(G @ res.x <= h + 1e-12)
+        assert cost(res.x) - cost(expected) <= 1e-9 * max(1.0, abs(cost(expected)))
+        np.testing.assert_allclose(res.x, expected, rtol=0, atol=1e-4)
     assert x_h.iterations <= 2  # one sweep reaches it, the second confirms
 
 
