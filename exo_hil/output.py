@@ -56,16 +56,18 @@ def write_whole(path: Path, data: bytes, what: str) -> None:
         raise UsageError(f"{what} {path}: cannot write the file: {err.strerror or err}") from err
 
 
-def _finite(value: Any) -> Any:
+def finite(value: Any) -> Any:
+    """``value`` (nested dicts and lists) with every NaN or infinity -- a number
+    without a value -- replaced by None, as standard JSON has no NaN."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
+        return {k: finite(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
+        return [finite(v) for v in value]
     return value
 
 
 def strict_json(data: Any) -> str:
     """``data`` as standard JSON: NaN and infinities (no value) become ``null``."""
-    return json.dumps(_finite(data), indent=2, allow_nan=False)
+    return json.dumps(finite(data), indent=2, allow_nan=False)

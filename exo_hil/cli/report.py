@@ -2,26 +2,54 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
 
+from exo_hil.errors import ExoHilError, LogFileError, UsageError
+from exo_hil.output import strict_json
 from exo_hil.report.analysis import Analysis, analyze, gc_paused
 from exo_hil.report.logfile import read_log
+
+#: exit code of a report whose audit of some log finds a limit violation
+EXIT_FAIL = 1
+#: exit code of a report whose audit of some log gives no verdict (NO DATA, INCOMPLETE)
+EXIT_NO_VERDICT = 3
+
+
+class AuditFailure(ExoHilError):
+    """A limits audit that found a torque or slew limit exceeded in the frames."""
+
+    exit_code = EXIT_FAIL
+
+
+class NoVerdictError(ExoHilError):
+    """A limits audit that cannot say PASS: no command frame, or frames lost to a
+    corrupt log."""
+
+    exit_code = EXIT_NO_VERDICT
+
+
+def report_json(analyses: list[Analysis], figures: list[Path]) -> str:
+    """The analyses as strict JSON: a number without a value (NaN) is ``null``."""
+    return strict_json(
+        {"logs": [a.to_json() for a in analyses], "figures": [str(f) for f in figures]}
+    )
 
 
 def format_report(analyses: list[Analysis]) -> str:
     """Side-by-side table of every log (ratios against the first), then audits."""
     lines: list[str] = []
     base = analyses[0]
-    names = [f"{a.controller}:{Path(a.path).stem[-24:]}" for a in analyses]
+    names = [a.label for a in analyses]
     for a in analyses:
         if a.truncated:
             lines.append(
                 f"note: {a.path} is truncated ({a.truncation_reason}); "
                 "read up to its last complete chunk"
             )
+        if a.corrupt:
+            lines.append(f"note: {a.path} is corrupt: {a.corruption}; the audit is incomplete")
         for topic, count in a.bad_messages.items():
             lines.append(
                 f"note: {a.path}: {count} message(s) on {topic} are not JSON objects; skipped"
@@ -50,9 +78,10 @@ def format_report(analyses: list[Analysis]) -> str:
         lines.append(row)
     for a in analyses:
         lines.append("")
+        invalid = f", {a.invalid_frames} of them not CAN frames" if a.invalid_frames else ""
         lines.append(
             f"limits audit of {a.path} (from {a.commands} command and "
-            f"{a.statuses} status frames; {a.undecodable} undecodable)"
+            f"{a.statuses} status frames; {a.undecodable} undecodable{invalid})"
         )
         lines.append(
             f"  {'joint':<20} {'max|u|':>8} {'limit':>7} {'max|Δu|':>8} {'limit':>7}"
@@ -64,8 +93,14 @@ def format_report(analyses: list[Analysis]) -> str:
                 f" {au.du_limit:>7.4f} {au.violations_u + au.violations_du:>6d}"
                 f" {au.max_abs_applied:>15.3f} {au.max_abs_applied_du:>8.4f}"
             )
-        verdict = "PASS" if a.violations == 0 else "FAIL"
-        lines.append(f"  limit violations: {a.violations} -> {verdict}")
+        lines.append(f"  limit violations: {a.violations} -> {a.verdict}")
+        if a.verdict == "NO DATA":
+            lines.append("  (no torque command frame in the log: nothing to audit)")
+        elif a.verdict == "INCOMPLETE":
+            lines.append(
+                "  (frames were lost to corruption: no verdict; a |Δu| taken across the"
+                " gap need not be a real violation)"
+            )
         if a.drive_clamps:
             lines.append(f"  drive clamps: {a.drive_clamps}   drive rejects: {a.drive_rejects}")
         lines.append(f"  frames rejected by the master: {a.master_rejects}")
@@ -76,7 +111,51 @@ def format_report(analyses: list[Analysis]) -> str:
     return "\n".join(lines)
 
 
-@click.command("report")
+def _no_verdict(analyses: list[Analysis]) -> str | None:
+    """The one-line error for the logs whose audit gave no verdict, or None."""
+    bad = [a for a in analyses if a.verdict in ("NO DATA", "INCOMPLETE")]
+    if not bad:
+        return None
+    why = {
+        "NO DATA": "no torque command frame to audit",
+        "INCOMPLETE": "a corrupt log: frames lost",
+    }
+    return "limits audit without a verdict: " + "; ".join(
+        f"{a.path}: {a.verdict} ({why[a.verdict]})" for a in bad
+    )
+
+
+def _plot(analyses: list[Analysis], target: Path, given: bool) -> list[Path]:
+    from exo_hil.report.plots import plot_all
+
+    what = "--out" if given else "figures folder (set it with --out DIR, or --no-plots)"
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(
+            f"{what} {target}: cannot create the folder: {err.strerror or err}"
+        ) from err
+    if not target.is_dir():
+        raise UsageError(f"{what} {target}: is not a folder")
+    try:
+        return plot_all(analyses, target)
+    except OSError as err:
+        where = err.filename or target
+        raise UsageError(f"{what} {target}: cannot write {where}: {err.strerror or err}") from err
+
+
+@click.command(
+    "report",
+    epilog=(
+        f"Exit codes: 0 every log PASSes its limits audit; {EXIT_FAIL} some log FAILs it (a "
+        "limit exceeded in its recorded frames); 2 usage error (a log that cannot be "
+        "read, an --out folder that cannot be written); "
+        f"{EXIT_NO_VERDICT} the audit of some log has no verdict: "
+        "NO DATA (the log has no torque command frame, e.g. the drives never answered) "
+        "or INCOMPLETE (a corrupt log: chunks were skipped and no commanded |u| of the "
+        "frames read is over its limit). The output is printed in full first."
+    ),
+)
 @click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option(
     "--out",
@@ -88,22 +167,32 @@ def format_report(analyses: list[Analysis]) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the analysis as JSON.")
 @click.option("--no-plots", is_flag=True, help="Skip the figures.")
 def command(logs: tuple[Path, ...], out_dir: Path | None, as_json: bool, no_plots: bool) -> None:
-    """Per-joint RMS, limits audit, events and figures of one or more session logs."""
-    with gc_paused():
-        analyses = [analyze(read_log(p)) for p in logs]
+    """Per-joint RMS, limits audit, events and figures of one or more session logs.
+
+    The verdict of each log's limits audit is PASS, FAIL, NO DATA (no torque command
+    frame in the log) or INCOMPLETE (a corrupt log); see the exit codes below. In
+    --json, numbers without a value (no samples) are null.
+    """
+    try:
+        with gc_paused():
+            analyses = [analyze(read_log(p)) for p in logs]
+    except LogFileError as err:  # a path that is not a readable log: bad input
+        raise UsageError(str(err)) from err
     figures: list[Path] = []
     if not no_plots:
-        from exo_hil.report.plots import plot_all
-
-        target = out_dir or logs[0].with_suffix(".report")
-        figures = plot_all(analyses, target)
+        figures = _plot(analyses, out_dir or logs[0].with_suffix(".report"), out_dir is not None)
+    no_verdict = _no_verdict(analyses)
     if as_json:
-        data = {"logs": [a.to_json() for a in analyses], "figures": [str(f) for f in figures]}
-        click.echo(json.dumps(data, indent=2))
-        return
-    click.echo(format_report(analyses))
-    if figures:
-        click.echo("")
-        click.echo("figures:")
-        for f in figures:
-            click.echo(f"  {f}")
+        click.echo(report_json(analyses, figures))
+    else:
+        click.echo(format_report(analyses))
+        if figures:
+            click.echo("")
+            click.echo("figures:")
+            for f in figures:
+                click.echo(f"  {f}")
+    failed = [a.path for a in analyses if a.verdict == "FAIL"]
+    if failed:
+        raise AuditFailure(f"limits audit FAILED (a limit exceeded): {', '.join(failed)}")
+    if no_verdict is not None:
+        raise NoVerdictError(no_verdict)

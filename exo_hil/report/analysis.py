@@ -75,16 +75,46 @@ class Analysis:
     series: Series | None = None
     #: log messages that were not JSON objects, per topic (skipped)
     bad_messages: dict[str, int] = field(default_factory=dict)
+    #: complete records of the log failed their checks and were skipped
+    corrupt: bool = False
+    corruption: str = ""  #: what corruption cost, one line
+    corrupt_chunks: int = 0
+    skipped_messages: int | None = 0  #: messages of the skipped chunks (None: unknown)
+    invalid_frames: int = 0  #: ``/can`` records that are not CAN frames (undecodable)
 
     @property
     def violations(self) -> int:
         """Samples over any limit, all joints."""
         return sum(a.violations_u + a.violations_du + a.violations_applied for a in self.audit)
 
+    @property
+    def label(self) -> str:
+        """The log's name in tables: ``controller:stem`` (the stem alone when the log
+        has no controller record, e.g. a session whose drives never answered)."""
+        stem = Path(self.path).stem[-24:]
+        return f"{self.controller}:{stem}" if self.controller else stem
+
+    @property
+    def verdict(self) -> str:
+        """Of the limits audit: FAIL (a violation), NO DATA (no command frame to audit),
+        INCOMPLETE (the log is corrupt: frames were lost) or PASS.
+
+        In a corrupt log a |Δu| is taken across the lost frames, so only a commanded
+        |u| over its limit (which no lost frame can explain) makes it FAIL.
+        """
+        if self.corrupt:
+            return "FAIL" if any(a.violations_u for a in self.audit) else "INCOMPLETE"
+        if self.violations:
+            return "FAIL"
+        if self.commands == 0:
+            return "NO DATA"
+        return "PASS"
+
     def to_json(self) -> dict[str, Any]:
         """A JSON-able dict (without the series)."""
         return {
             "name": self.name,
+            "label": self.label,
             "path": self.path,
             "truncated": self.truncated,
             "truncation_reason": self.truncation_reason,
@@ -104,6 +134,12 @@ class Analysis:
             "master_rejects": self.master_rejects,
             "events": self.events,
             "bad_messages": self.bad_messages,
+            "verdict": self.verdict,
+            "corrupt": self.corrupt,
+            "corruption": self.corruption,
+            "corrupt_chunks": self.corrupt_chunks,
+            "skipped_messages": self.skipped_messages,
+            "invalid_frames": self.invalid_frames,
         }
 
 
@@ -219,4 +255,9 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         events=[str(rec.get("message", "")) for _, rec in log.messages("/events")],
         series=series if keep_series else None,
         bad_messages=dict(log.undecodable),
+        corrupt=log.corrupt,
+        corruption=log.corruption,
+        corrupt_chunks=log.corrupt_chunks,
+        skipped_messages=log.skipped_messages,
+        invalid_frames=frames.invalid,
     )

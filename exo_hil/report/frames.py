@@ -40,6 +40,27 @@ _CAN_RECORD = re.compile(
 #: (time ns, id, extended, fd, brs, error, rx, payload) of one ``/can`` record
 CanFields = tuple[int, int, bool, bool, bool, bool, bool, bytes]
 
+#: payload lengths a CAN FD frame can have (ISO 11898-1); a classic frame has 0-8
+FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
+
+
+def frame_problem(fields: CanFields) -> str | None:
+    """Why a ``/can`` record is not a CAN frame at all, or None when it is one: an id
+    outside 11 bits (29 when extended), or a payload length no frame can have (more
+    than 8 bytes classic; for CAN FD one of 0-8, 12, 16, 20, 24, 32, 48, 64 bytes).
+    ``exo-hil export`` skips such records and the limits audit counts them as
+    undecodable (:attr:`FrameAudit.invalid`), so both see the same frames."""
+    _, ident, ext, fd, _, _, _, payload = fields
+    bits = 29 if ext else 11
+    if not 0 <= ident < 1 << bits:
+        return f"id {ident} is not a {bits}-bit CAN id"
+    n = len(payload)
+    if fd and n not in FD_LENGTHS:
+        return f"a CAN FD payload of {n} bytes (expected 0-8, 12, 16, 20, 24, 32, 48 or 64)"
+    if not fd and n > 8:
+        return f"a classic CAN payload of {n} bytes (expected at most 8)"
+    return None
+
 
 def can_fields(log: SessionLog) -> list[CanFields]:
     """The fields of every well-formed ``/can`` record: by one regex when the records
@@ -105,13 +126,24 @@ def _message(fields: CanFields, data: bytes) -> can.Message:
 
 
 def log_frames(log: SessionLog) -> list[tuple[str, can.Message]]:
-    """``(direction, frame)`` of every ``/can`` record, as python-can messages."""
+    """``(direction, frame)`` of every ``/can`` record, as python-can messages (also
+    those :func:`frame_problem` finds are not CAN frames: see :func:`valid_frames`)."""
     cached = log.cache.get("frames")
     if cached is not None:
         return cached  # type: ignore[no-any-return]
     out = [("rx" if f[6] else "tx", _message(f, f[7])) for f in can_fields(log)]
     log.cache["frames"] = out
     return out
+
+
+def valid_frames(log: SessionLog) -> tuple[list[tuple[str, can.Message]], int]:
+    """``(direction, frame)`` of every ``/can`` record that is a CAN frame, and the
+    number of records skipped: malformed ones (``log.undecodable``) and those that
+    :func:`frame_problem` refuses."""
+    fields = can_fields(log)
+    frames = log_frames(log)
+    out = [fr for f, fr in zip(fields, frames, strict=True) if frame_problem(f) is None]
+    return out, len(frames) - len(out) + log.undecodable.get("/can", 0)
 
 
 def decoded_frames(log: SessionLog, codec: Codec) -> list[tuple[str, Message | None]]:
@@ -121,9 +153,9 @@ def decoded_frames(log: SessionLog, codec: Codec) -> list[tuple[str, Message | N
         return cached  # type: ignore[no-any-return]
     out: list[tuple[str, Message | None]] = []
     decode = codec.decode
-    for direction, frame in log_frames(log):
+    for fields, (direction, frame) in zip(can_fields(log), log_frames(log), strict=True):
         try:
-            msg: Message | None = decode(frame)
+            msg: Message | None = None if frame_problem(fields) else decode(frame)
         except FrameError:
             msg = None
         out.append((direction, msg))
@@ -136,12 +168,14 @@ class FrameAudit:
     """What the limits audits read from the frames, per configured node (in log order)."""
 
     frames: int  #: ``/can`` records
-    undecodable: int  #: frames that fail any check of the codec
+    undecodable: int  #: frames that fail any check of the codec (or are ``invalid``)
     commands: int  #: decoded TorqueCommand frames sent by the master (``tx``)
     statuses: int  #: decoded DriveStatus frames of the configured nodes (``rx``)
     commanded: list[FloatArray]  #: torque of every command slot of the node
     control: list[NDArray[np.int64]]  #: the slot's control word (a ControlWord value)
     applied: list[FloatArray]  #: torque the node's statuses report
+    #: records that are not CAN frames (:func:`frame_problem`), among ``undecodable``
+    invalid: int = 0
 
 
 def frame_audit(
@@ -163,6 +197,7 @@ def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> Fr
     control: list[list[int]] = [[] for _ in nodes]
     applied: list[list[float]] = [[] for _ in nodes]
     frames = decoded_frames(log, codec)
+    invalid = sum(1 for f in can_fields(log) if frame_problem(f) is not None)
     undecodable = n_cmd = n_status = 0
     for direction, msg in frames:
         if msg is None:
@@ -184,6 +219,7 @@ def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> Fr
         commanded=[np.array(c, dtype=float) for c in commanded],
         control=[np.array(c, dtype=np.int64) for c in control],
         applied=[np.array(a, dtype=float) for a in applied],
+        invalid=invalid,
     )
 
 
@@ -211,9 +247,21 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
     if total == 0:
         return _frame_by_frame_audit(log, codec, nodes)
     _, ident, ext, fd, _, err, rx, payloads = zip(*fields, strict=True)
-    ids = np.array(ident, dtype=np.int64)
-    # error and extended-id frames never decode (an exo-hil DBC has 11-bit ids only)
-    plain = ~(np.array(ext, dtype=bool) | np.array(err, dtype=bool))
+    try:
+        ids = np.array(ident, dtype=np.int64)
+    except OverflowError:  # an id beyond 64 bits: not a CAN id, -1 stands for it
+        ids = np.array([i if -(1 << 63) <= i < 1 << 63 else -1 for i in ident], dtype=np.int64)
+    is_ext = np.array(ext, dtype=bool)
+    is_fd = np.array(fd, dtype=bool)
+    # records that are not CAN frames (frame_problem, vectorised) never decode, nor do
+    # error and extended-id frames (an exo-hil DBC has 11-bit ids only)
+    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=total)
+    valid = (
+        (ids >= 0)
+        & (ids < np.where(is_ext, 1 << 29, 1 << 11))
+        & np.where(is_fd, np.isin(lengths, sorted(FD_LENGTHS)), lengths <= 8)
+    )
+    plain = valid & ~(is_ext | np.array(err, dtype=bool))
     decoders = {}
     for fid in np.unique(ids[plain]).tolist():
         try:
@@ -223,7 +271,6 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
         except ValueError:  # a layout the batch decoder does not take
             return _frame_by_frame_audit(log, codec, nodes)
     is_rx = np.array(rx, dtype=bool)
-    is_fd = np.array(fd, dtype=bool)
     index = {node: i for i, node in enumerate(nodes)}
     cmd, status = _Parts(len(nodes)), _Parts(len(nodes))
     decoded = n_cmd = n_status = 0
@@ -253,14 +300,18 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
         commanded=[cmd.join(i, 0, np.float64) for i in range(n)],
         control=[cmd.join(i, 1, np.int64) for i in range(n)],
         applied=[status.join(i, 0, np.float64) for i in range(n)],
+        invalid=int(np.count_nonzero(~valid)),
     )
 
 
 __all__ = [
+    "FD_LENGTHS",
     "CanFields",
     "FrameAudit",
     "can_fields",
     "decoded_frames",
     "frame_audit",
+    "frame_problem",
     "log_frames",
+    "valid_frames",
 ]

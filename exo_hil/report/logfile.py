@@ -1,9 +1,17 @@
-"""Reading a session log, complete or truncated.
+"""Reading a session log, complete, truncated or corrupt.
 
 A session killed mid-run leaves an MCAP file without its summary and footer, whose
 last chunk was never written. :func:`read_log` streams the records and stops at the
 first one that is incomplete, so every complete chunk is read; ``SessionLog.truncated``
-then says so.
+then says so (also for a file cut inside its summary, footer or closing magic).
+
+A damaged file is another matter: a chunk whose CRC, size or compression fails while
+its record is complete (its length is known) is skipped and reading goes on with the
+next record, so one bad byte costs one chunk, not the rest of the file.
+``SessionLog.corrupt`` says so, with the number of chunks (``corrupt_chunks``) and,
+from the message indexes that follow them, of messages (``skipped_messages``) lost.
+A record length that points past the end of a file that does end in a footer is
+corruption too (the data section after it cannot be read), not truncation.
 
 The reader is the counterpart of :mod:`exo_hil.runtime.mcap_writer`: it walks the
 records itself and unpacks the message records of each chunk with ``struct`` (the
@@ -28,7 +36,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.data_stream import ReadDataStream
-from mcap.records import Attachment, Channel, Metadata
+from mcap.records import Attachment, Channel, Metadata, Statistics
 
 from exo_hil.errors import LogFileError
 
@@ -37,11 +45,17 @@ _RECORD = struct.Struct("<BQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, uncompressed crc
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _OP_FOOTER, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x04, 0x05, 0x06
-_OP_ATTACHMENT, _OP_METADATA, _OP_DATA_END = 0x09, 0x0C, 0x0F
+_OP_MESSAGE_INDEX, _OP_ATTACHMENT, _OP_STATISTICS = 0x07, 0x09, 0x0B
+_OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
+_FOOTER_RECORD = 1 + 8 + 20  # opcode, length, summary start, summary offset start, crc
 
 
 class _Truncated(Exception):
-    """The file ends inside a record (or a record does not parse)."""
+    """The file ends inside a record."""
+
+
+class _Corrupt(Exception):
+    """A record that is complete but does not parse or fails its check."""
 
 
 @dataclass
@@ -51,6 +65,13 @@ class SessionLog:
     path: Path
     truncated: bool = False
     truncation_reason: str = ""
+    #: some complete records failed their checks (CRC, size, decompression, layout)
+    corrupt: bool = False
+    corruption_reason: str = ""  #: what failed first
+    corrupt_chunks: int = 0  #: chunks skipped
+    corrupt_records: int = 0  #: other records skipped (channels, metadata, ...)
+    #: messages in the skipped chunks (from their message indexes); None: not known
+    skipped_messages: int | None = 0
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
     #: messages per topic that were not a JSON object (skipped)
@@ -61,6 +82,24 @@ class SessionLog:
         default_factory=lambda: defaultdict(list), repr=False
     )
     _decoded: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict, repr=False)
+
+    @property
+    def corruption(self) -> str:
+        """One line on what corruption cost ("" when the log is not corrupt)."""
+        if not self.corrupt:
+            return ""
+        parts = []
+        if self.corrupt_chunks:
+            lost = (
+                f"{self.skipped_messages} messages"
+                if self.skipped_messages is not None
+                else "an unknown number of messages"
+            )
+            parts.append(f"{self.corrupt_chunks} chunk(s) skipped ({lost})")
+        if self.corrupt_records:
+            parts.append(f"{self.corrupt_records} other record(s) skipped")
+        parts.append(f"first failure: {self.corruption_reason}")
+        return "; ".join(parts)
 
     @property
     def topics(self) -> list[str]:
@@ -153,66 +192,174 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
     out = SessionLog(path=p)
     wanted = None if topics is None else set(topics)
     channels: dict[int, list[tuple[int, bytes]]] = {}
-    finished = False
+    finished = data_end = False
+    stats: Statistics | None = None
     with f:
-        try:
+        size = os.fstat(f.fileno()).st_size
 
-            def on_channel(body: bytes) -> None:
-                ch = Channel.read(ReadDataStream(io.BytesIO(body)))
-                if wanted is None or ch.topic in wanted:
-                    channels[ch.id] = out._raw[ch.topic]
+        def on_channel(body: bytes) -> None:
+            ch = Channel.read(ReadDataStream(io.BytesIO(body)))
+            if wanted is None or ch.topic in wanted:
+                channels[ch.id] = out._raw[ch.topic]
 
-            if f.read(len(_MAGIC)) != _MAGIC:
+        def corrupt(what: str, err: Exception) -> None:
+            if not out.corrupt:
+                out.corrupt = True
+                out.corruption_reason = f"{what}: {type(err).__name__}: {err}"
+
+        magic = f.read(len(_MAGIC))
+        if magic != _MAGIC:
+            if magic and _MAGIC.startswith(magic):
                 raise LogFileError(
-                    f"{p}: not an exo-hil MCAP session log (expected the MCAP magic at its start)"
+                    f"{p}: truncated session log: the file ends after {len(magic)} bytes, "
+                    "inside the MCAP magic"
                 )
-            for opcode, body in _records(f):
-                if opcode == _OP_CHUNK:
-                    _read_chunk(body, channels, on_channel)
-                elif opcode == _OP_MESSAGE:
-                    _read_messages(body, channels, on_channel, single=True)
-                elif opcode == _OP_CHANNEL:
-                    on_channel(body)
-                elif opcode == _OP_METADATA:
-                    md = Metadata.read(ReadDataStream(io.BytesIO(body)))
-                    out.metadata[md.name] = dict(md.metadata)
-                elif opcode == _OP_ATTACHMENT:
-                    att = Attachment.read(ReadDataStream(io.BytesIO(body)))
-                    out.attachments[att.name] = bytes(att.data)
-                elif opcode in (_OP_DATA_END, _OP_FOOTER):
-                    finished = True
-                    break
-        except LogFileError:
-            raise
-        except Exception as err:  # a short read, a corrupt chunk, a decompressor error
+            raise LogFileError(
+                f"{p}: not an exo-hil MCAP session log (expected the MCAP magic at its start)"
+            )
+        skipping = indexed = False  # after a skipped chunk: count its indexed messages
+        try:
+            for offset, opcode, body in _records(f, size):
+                if opcode == _OP_MESSAGE_INDEX:
+                    if skipping:
+                        indexed = True
+                        _count_index(out, body)
+                    continue
+                if skipping and not indexed:
+                    out.skipped_messages = None  # a skipped chunk without an index
+                skipping = False
+                try:
+                    if opcode == _OP_CHUNK:
+                        _read_chunk(body, channels, on_channel)
+                    elif opcode == _OP_MESSAGE:
+                        _read_messages(body, channels, on_channel, single=True)
+                    elif opcode == _OP_CHANNEL:
+                        on_channel(body)
+                    elif opcode == _OP_METADATA:
+                        md = Metadata.read(ReadDataStream(io.BytesIO(body)))
+                        out.metadata[md.name] = dict(md.metadata)
+                    elif opcode == _OP_ATTACHMENT:
+                        att = Attachment.read(ReadDataStream(io.BytesIO(body)))
+                        out.attachments[att.name] = bytes(att.data)
+                    elif opcode == _OP_DATA_END:
+                        data_end = True  # the summary follows: read on to the footer
+                    elif opcode == _OP_STATISTICS:
+                        stats = Statistics.read(ReadDataStream(io.BytesIO(body)))
+                    elif opcode == _OP_FOOTER:
+                        if len(body) != _FOOTER_RECORD - 9:
+                            raise _Corrupt(f"a footer record of {len(body)} bytes")
+                        tail = f.read(len(_MAGIC) + 1)
+                        if tail == _MAGIC:
+                            finished = True
+                            break
+                        if len(tail) < len(_MAGIC) and _MAGIC.startswith(tail):
+                            raise _Truncated(
+                                f"the file ends inside its closing magic ({len(tail)} of "
+                                f"{len(_MAGIC)} bytes)"
+                            )
+                        f.seek(offset + 9 + len(body))
+                        raise _Corrupt("a footer record that is not at the end of the file")
+                except _Truncated:
+                    raise
+                except Exception as err:  # a bad CRC or size, a decompressor error, ...
+                    if opcode == _OP_CHUNK:
+                        out.corrupt_chunks += 1
+                        skipping, indexed = True, False
+                        corrupt(f"chunk at byte {offset}", err)
+                    else:
+                        out.corrupt_records += 1
+                        corrupt(f"record 0x{opcode:02X} at byte {offset}", err)
+        except _Truncated as err:
+            if _ends_in_footer(f, size):  # a complete file: a record's length is corrupt
+                corrupt("the data section", err)
+                out.corrupt_records += 1
+                out.corruption_reason += "; the records after it were not read"
+                out.skipped_messages = None
+                finished = True
+            else:
+                out.truncated = True
+                out.truncation_reason = str(err)
+        except Exception as err:  # a read error
             out.truncated = True
             out.truncation_reason = f"{type(err).__name__}: {err}"
+        if skipping and not indexed:
+            out.skipped_messages = None
     if not finished and not out.truncated:
         out.truncated = True
         out.truncation_reason = "no footer (the writer did not finish)"
+    if out.truncated and data_end:
+        out.truncation_reason += " (in the summary, after the data section)"
+    if stats is not None and wanted is None:  # the writer's count of messages is known
+        missing = stats.message_count - sum(len(msgs) for msgs in out._raw.values())
+        if missing > 0:
+            if not out.corrupt:
+                out.corrupt = True
+                out.corruption_reason = (
+                    f"the log's statistics count {stats.message_count} messages; "
+                    f"{missing} of them were not found"
+                )
+            out.skipped_messages = missing
     if not out._raw and not out.metadata:
+        if out.truncated:
+            raise LogFileError(
+                f"{p}: truncated session log: the file ends after {size} bytes, before its "
+                "first channel (no channels found)"
+            )
         raise LogFileError(f"{p}: not an exo-hil MCAP session log (no channels found)")
     return out
 
 
-def _records(f: IO[bytes]) -> Iterable[tuple[int, bytes]]:
-    """(opcode, body) of every complete record from here; _Truncated at a partial one."""
+def _count_index(out: SessionLog, body: bytes) -> None:
+    """Add the entries of a MessageIndex record's body to ``out.skipped_messages``."""
+    if out.skipped_messages is None:
+        return
+    try:
+        (n,) = struct.unpack_from("<I", body, 2)  # after the channel id: entries' bytes
+    except struct.error:
+        out.skipped_messages = None
+    else:
+        out.skipped_messages += n // 16  # (log time, offset) per message
+
+
+def _ends_in_footer(f: IO[bytes], size: int) -> bool:
+    """Whether the file ends in a footer record and the closing magic."""
+    if size < len(_MAGIC) + _FOOTER_RECORD + len(_MAGIC):
+        return False
+    f.seek(size - len(_MAGIC) - _FOOTER_RECORD)
+    tail = f.read()
+    return tail[-len(_MAGIC) :] == _MAGIC and _RECORD.unpack_from(tail, 0) == (
+        _OP_FOOTER,
+        _FOOTER_RECORD - 9,
+    )
+
+
+def _records(f: IO[bytes], size: int) -> Iterable[tuple[int, int, bytes]]:
+    """(offset, opcode, body) of every complete record from here; _Truncated at a
+    partial one (a length past the end of the file is not read)."""
     read = f.read
-    size = _RECORD.size
+    head_size = _RECORD.size
+    offset = f.tell()
     while True:
-        head = read(size)
+        head = read(head_size)
         if not head:
             return
-        if len(head) < size:
+        if len(head) < head_size:
             raise _Truncated(f"the file ends inside a record header ({len(head)} bytes)")
         opcode, length = _RECORD.unpack(head)
+        left = size - offset - head_size
+        if length > left:
+            raise _Truncated(
+                f"the file ends inside a record (opcode 0x{opcode:02X} at byte {offset}, "
+                f"{max(left, 0)} of {length} bytes)"
+            )
         body = read(length)
         if len(body) < length:
             raise _Truncated(
-                f"the file ends inside a record (opcode 0x{opcode:02X}, "
+                f"the file ends inside a record (opcode 0x{opcode:02X} at byte {offset}, "
                 f"{len(body)} of {length} bytes)"
             )
-        yield opcode, body
+        yield offset, opcode, body
+        offset += head_size + length
 
 
 def _read_chunk(
@@ -236,10 +383,16 @@ def _read_chunk(
 
         data = lz4.frame.decompress(data)
     elif compression:
-        raise _Truncated(f"unknown chunk compression {compression!r}")
+        raise _Corrupt(f"unknown chunk compression {compression!r}")
     if len(data) != size or (crc and zlib.crc32(data) != crc):
-        raise _Truncated("a chunk does not match its size or CRC")
-    _read_messages(data, channels, on_channel, single=False)
+        raise _Corrupt("the chunk does not match its size or CRC")
+    sinks = [(sink, len(sink)) for sink in channels.values()]
+    try:
+        _read_messages(data, channels, on_channel, single=False)
+    except Exception:  # keep none of a chunk that does not parse
+        for sink, n in sinks:
+            del sink[n:]
+        raise
 
 
 def _read_messages(
