@@ -121,7 +121,7 @@ def command(
     from exo_hil.runtime.runner import RunOptions, default_log_path, run_session
 
     cfg = load_config(
-        config_source or "example3",
+        config_source,
         overrides=overrides_from(
             bus__channel=channel,
             bus__interface=interface,

@@ -7,6 +7,8 @@
 """
 
 from exo_hil.config.loader import (
+    DEFAULT_CONFIG,
+    Overrides,
     build_config,
     config_to_dict,
     env_overrides,
@@ -17,7 +19,9 @@ from exo_hil.config.schema import Config
 from exo_hil.config.toml_out import dump_toml
 
 __all__ = [
+    "DEFAULT_CONFIG",
     "Config",
+    "Overrides",
     "build_config",
     "config_to_dict",
     "dump_toml",

@@ -7,12 +7,21 @@
 Environment variables are named ``EXOHIL_<SECTION>__<KEY>`` (two underscores between
 levels, e.g. ``EXOHIL_TIMING__DURATION_S=5`` or ``EXOHIL_CONTROLLER__MFACC__RHO=0.5``);
 their values are read as TOML values (``5``, ``[1, 2]``, ``"piqp"``), or as a plain
-string when they are not valid TOML. Command-line overrides are dotted keys
-(``{"timing.duration_s": 5.0}``).
+string when they are not valid TOML. A variable of that form whose section or key the
+schema does not know is an error, as an unknown key in a file is (``EXOHIL_VBUS_DIR``
+and the other names without a double underscore are not config variables). Command-line
+overrides are dotted keys (``{"timing.duration_s": 5.0}``), or an :class:`Overrides`
+that also says which option gave each one.
+
+Errors name where the bad value came from: the file and the key
+(``x.toml: [timing] duration_s: …``), or the variable or option and the key it sets
+(``EXOHIL_TIMING__DURATION_S / timing.duration_s: …``,
+``--duration / timing.duration_s: …``).
 """
 
 from __future__ import annotations
 
+import codecs
 import dataclasses
 import importlib.resources
 import math
@@ -44,6 +53,73 @@ else:  # pragma: no cover
 ENV_PREFIX = "EXOHIL_"
 _MAX_NODE_ID = 8
 
+#: The name of the built-in defaults (``load_config(None)``): they are the paper's
+#: Example 3, the shipped ``example3`` (a test keeps the two equal).
+DEFAULT_CONFIG = "example3"
+
+
+class Overrides(dict[str, Any]):
+    """Dotted-key overrides that remember where each one came from.
+
+    ``origins`` maps a dotted key to what set it (``"--duration"``,
+    ``"EXOHIL_TIMING__DURATION_S"``), so that an error names it rather than the file.
+    A plain mapping of overrides works too; its errors say "override <key>".
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.origins: dict[str, str] = {}
+
+    def set(self, dotted: str, value: Any, origin: str | None = None) -> None:
+        """Set ``dotted`` to ``value``, given by ``origin`` (None: not known)."""
+        self[dotted] = value
+        if origin:
+            self.origins[dotted] = origin
+        else:
+            self.origins.pop(dotted, None)
+
+
+_OVERRIDE = "override"  # the origin of an override that does not say where it came from
+
+
+def _override_where(origin: str, dotted: str) -> str:
+    """``--duration / timing.duration_s``; ``override timing.duration_s`` if not known."""
+    return f"override {dotted}" if origin == _OVERRIDE else f"{origin} / {dotted}"
+
+
+class _Sources:
+    """Where each value of a merged config came from, for the prefix of an error."""
+
+    def __init__(self, label: str, origins: Mapping[str, str] | None = None) -> None:
+        self.label = label
+        self.origins: dict[str, str] = dict(origins or {})
+
+    def set(self, dotted: str, origin: str) -> None:
+        """``dotted`` (and all below it) now comes from ``origin``."""
+        below = dotted + "."
+        for key in [k for k in self.origins if k.startswith(below)]:
+            del self.origins[key]
+        self.origins[dotted] = origin
+
+    def origin(self, dotted: str) -> str | None:
+        """The override that set ``dotted`` or a table above it (None: the file)."""
+        parts = dotted.split(".")
+        for i in range(len(parts), 0, -1):
+            found = self.origins.get(".".join(parts[:i]))
+            if found is not None:
+                return found
+        return None
+
+    def at(self, section: str, key: str = "") -> str:
+        """The start of an error about ``[section] key`` (or the table ``[section]``)."""
+        dotted = ".".join(p for p in (section, key) if p)
+        found = self.origin(dotted)
+        if found is not None:
+            return _override_where(found, dotted)
+        if key:
+            return f"{self.label}: {_where(section, key)}"
+        return f"{self.label}: [{section}]"
+
 
 def shipped_configs() -> list[str]:
     """Names of the configurations shipped with exo-hil."""
@@ -67,53 +143,114 @@ def read_config_source(source: str | os.PathLike[str]) -> tuple[str, str]:
         )
     path = Path(text_source)
     try:
-        return str(path), path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise ConfigFileError(f"{path}: config file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
+    except OSError as err:
+        raise ConfigFileError(f"{path}: cannot read config file: {err}") from err
+    if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        raise ConfigFileError(
+            f"{path}: cannot read config file: it starts with a UTF-16 byte order mark; "
+            "TOML files are UTF-8 (save it as UTF-8)"
+        )
+    try:
+        return str(path), raw.decode("utf-8-sig")  # a UTF-8 byte order mark is dropped
+    except UnicodeDecodeError as err:
         raise ConfigFileError(f"{path}: cannot read config file: {err}") from err
 
 
+def _default_identity() -> dict[str, Any]:
+    """``name`` and ``description`` of the built-in defaults: those of ``example3``.
+
+    Only these two are taken from the file: the values stay the schema's, whose
+    per-joint defaults also fit a robot of fewer joints.
+    """
+    label, text = read_config_source(DEFAULT_CONFIG)
+    data = parse_toml(label, text)
+    return {"name": data.get("name", DEFAULT_CONFIG), "description": data.get("description", "")}
+
+
 def parse_toml(label: str, text: str) -> dict[str, Any]:
-    """Parse TOML text, turning syntax errors into :class:`ConfigSyntaxError`."""
+    """Parse TOML text, turning syntax errors into :class:`ConfigSyntaxError`.
+
+    A leading UTF-8 byte order mark (which tomllib rejects) is ignored.
+    """
     try:
-        return tomllib.loads(text)
+        return tomllib.loads(text.removeprefix("\ufeff"))
     except tomllib.TOMLDecodeError as err:
         raise ConfigSyntaxError(f"{label}: invalid TOML: {err}") from err
 
 
-def env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
-    """Dotted-key overrides from ``EXOHIL_<SECTION>__<KEY>`` environment variables."""
-    out: dict[str, Any] = {}
-    section_names = {f.name for f in dataclasses.fields(Config)}
-    for name, raw in environ.items():
+def env_overrides(environ: Mapping[str, str]) -> Overrides:
+    """Dotted-key overrides from ``EXOHIL_<SECTION>__<KEY>`` environment variables.
+
+    Only names with a double underscore are config variables (``EXOHIL_VBUS_DIR`` and
+    friends are not). Each override's origin is its variable's name; whether the
+    section and key exist is checked by :func:`load_config`.
+    """
+    out = Overrides()
+    for name in sorted(environ):
         if not name.startswith(ENV_PREFIX) or "__" not in name[len(ENV_PREFIX) :]:
             continue
+        raw = environ[name]
         parts = name[len(ENV_PREFIX) :].lower().split("__")
-        if parts[0] not in section_names:
-            continue  # EXOHIL_VBUS_DIR and friends are not config keys
         try:
             value: Any = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw
-        out[".".join(parts)] = value
+        out.set(".".join(parts), value, origin=name)
     return out
+
+
+def _check_override_key(dotted: str, where: str) -> None:
+    """Raise :class:`UnknownKeyError` unless ``dotted`` names a key of the schema."""
+    cls: Any = Config
+    parts = dotted.split(".")
+    for i, part in enumerate(parts):
+        section = ".".join(parts[:i])
+        hints = typing.get_type_hints(cls)
+        names = sorted(f.name for f in dataclasses.fields(cls))
+        if part not in names:
+            in_section = f" in [{section}]" if section else ""
+            raise UnknownKeyError(
+                f"{where}: unknown key {part!r}{in_section}; expected one of {', '.join(names)}"
+            )
+        if i < len(parts) - 1 and not _is_table(hints[part]):
+            raise UnknownKeyError(
+                f"{where}: unknown key {parts[i + 1]!r}: "
+                f"{'.'.join(parts[: i + 1])} is a value, not a table"
+            )
+        cls = hints[part]
+
+
+def _is_table(hint: Any) -> bool:
+    return isinstance(hint, type) and dataclasses.is_dataclass(hint)
 
 
 def merge_overrides(
     data: dict[str, Any], overrides: Mapping[str, Any], label: str
 ) -> dict[str, Any]:
-    """Return a copy of nested ``data`` with dotted-key ``overrides`` applied."""
+    """Return a copy of nested ``data`` (from ``label``) with dotted-key ``overrides`` applied."""
+    return _merge(data, overrides, _Sources(label))
+
+
+def _merge(data: dict[str, Any], overrides: Mapping[str, Any], src: _Sources) -> dict[str, Any]:
+    """:func:`merge_overrides`, recording in ``src`` where each override came from."""
+    origins: Mapping[str, str] = getattr(overrides, "origins", {})
     merged: dict[str, Any] = _deep_copy(data)
     for dotted, value in overrides.items():
         node = merged
         keys = dotted.split(".")
-        for key in keys[:-1]:
+        for i, key in enumerate(keys[:-1]):
             child = node.setdefault(key, {})
-            if not isinstance(child, dict):
-                raise ConfigTypeError(f"{label}: {dotted}: expected a table at {key!r}")
+            if not isinstance(child, dict):  # the table is wrong where it was set
+                raise ConfigTypeError(
+                    f"{src.at('.'.join(keys[: i + 1]))}: expected a table, "
+                    f"found {type(child).__name__} {child!r}"
+                )
             node = child
         node[keys[-1]] = value
+        src.set(dotted, origins.get(dotted) or _OVERRIDE)
     return merged
 
 
@@ -133,52 +270,80 @@ def load_config(
     ----------
     source
         A shipped config name (``"example3"``), a path to a TOML file, or None for the
-        built-in defaults (which are the paper's Example 3).
+        built-in defaults: the paper's Example 3, named :data:`DEFAULT_CONFIG` like the
+        shipped file with the same values.
     overrides
-        Command-line overrides as dotted keys; they win over everything.
+        Command-line overrides as dotted keys; they win over everything. An
+        :class:`Overrides` also names the option of each, for error messages.
     environ
         Environment to read ``EXOHIL_…`` variables from (default: ``os.environ``).
     """
     if source is None:
-        label, data = "<defaults>", {}
+        label, data = "<built-in defaults>", _default_identity()
     else:
         label, text = read_config_source(source)
         data = parse_toml(label, text)
         if "name" not in data and not label.startswith("<"):
             data["name"] = Path(label).stem
-    env = os.environ if environ is None else environ
-    data = merge_overrides(data, env_overrides(env), label)
-    data = merge_overrides(data, overrides or {}, label)
-    return build_config(data, label)
+    env = env_overrides(os.environ if environ is None else environ)
+    cli = overrides or {}
+    for layer in (env, cli):
+        origins: Mapping[str, str] = getattr(layer, "origins", {})
+        for dotted in layer:
+            _check_override_key(dotted, _override_where(origins.get(dotted) or _OVERRIDE, dotted))
+    sources = _Sources(label)
+    data = _merge(data, env, sources)
+    data = _merge(data, cli, sources)
+    return _build_config(data, sources)
 
 
-def build_config(data: Mapping[str, Any], label: str = "<config>") -> Config:
-    """Build a validated :class:`Config` from a nested mapping (a parsed TOML file)."""
+def build_config(
+    data: Mapping[str, Any],
+    label: str = "<config>",
+    *,
+    origins: Mapping[str, str] | None = None,
+) -> Config:
+    """Build a validated :class:`Config` from a nested mapping (a parsed TOML file).
+
+    ``label`` names the file in error messages; ``origins`` maps dotted keys that were
+    set elsewhere (an option, a variable) to what set them.
+    """
+    return _build_config(data, _Sources(label, origins))
+
+
+def _build_config(data: Mapping[str, Any], src: _Sources) -> Config:
     robot = data.get("robot", {})
     if isinstance(robot, Mapping) and "joints" in robot and "node_ids" not in robot:
+        if src.origin("robot.joints"):
+            raise MissingValueError(
+                f"{src.at('robot', 'joints')}: needs [robot] node_ids as well "
+                "(one CAN node id per joint)"
+            )
         raise MissingValueError(
-            f"{label}: [robot] node_ids: required when [robot] joints is given "
+            f"{src.at('robot', 'node_ids')}: required when [robot] joints is given "
             "(one CAN node id per joint)"
         )
-    n = _joint_count(data, label)
-    config = _build(Config, data, label, "", n)
+    n = _joint_count(data, src)
+    config = _build(Config, data, src, "", n)
     assert isinstance(config, Config)
-    _check_cross_fields(config, label)
+    _check_cross_fields(config, src)
     return config
 
 
-def _joint_count(data: Mapping[str, Any], label: str) -> int:
+def _joint_count(data: Mapping[str, Any], src: _Sources) -> int:
     robot = data.get("robot", {})
     joints = robot.get("joints") if isinstance(robot, Mapping) else None
     if joints is None:
         return len(Config().robot.joints)
     if not isinstance(joints, list) or not joints or not all(isinstance(j, str) for j in joints):
         raise ConfigTypeError(
-            f"{label}: [robot] joints: expected a non-empty list of joint names, found {joints!r}"
+            f"{src.at('robot', 'joints')}: expected a non-empty list of joint names, "
+            f"found {joints!r}"
         )
     if len(joints) > _MAX_NODE_ID:
         raise ConfigRangeError(
-            f"{label}: [robot] joints: expected at most {_MAX_NODE_ID} joints, found {len(joints)}"
+            f"{src.at('robot', 'joints')}: expected at most {_MAX_NODE_ID} joints, "
+            f"found {len(joints)}"
         )
     return len(joints)
 
@@ -187,42 +352,43 @@ def _where(section: str, key: str) -> str:
     return f"[{section}] {key}" if section else key
 
 
-def _build(cls: type[Any], data: Any, label: str, section: str, n: int) -> Any:
+def _build(cls: type[Any], data: Any, src: _Sources, section: str, n: int) -> Any:
     if not isinstance(data, Mapping):
         raise ConfigTypeError(
-            f"{label}: [{section}]: expected a table, found {type(data).__name__} {data!r}"
+            f"{src.at(section)}: expected a table, found {type(data).__name__} {data!r}"
         )
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        where = f"[{section}] " if section else ""
         valid = ", ".join(sorted(fields))
-        raise UnknownKeyError(f"{label}: {where}{unknown[0]}: unknown key; expected one of {valid}")
+        raise UnknownKeyError(
+            f"{src.at(section, unknown[0])}: unknown key; expected one of {valid}"
+        )
     kwargs: dict[str, Any] = {}
     for name, fld in fields.items():
         hint = hints[name]
         sub = f"{section}.{name}" if section else name
         if isinstance(hint, type) and dataclasses.is_dataclass(hint):
-            kwargs[name] = _build(hint, data.get(name, {}), label, sub, n)
+            kwargs[name] = _build(hint, data.get(name, {}), src, sub, n)
             continue
         meta = fld.metadata
         if name in data:
-            value = _coerce(hint, data[name], label, section, name)
+            value = _coerce(hint, data[name], src, section, name)
         else:
             value = _default(fld)
             if meta.get("per_joint"):
-                value = _default_per_joint(value, n, label, section, name)
+                value = _default_per_joint(value, n, src, section, name)
         if meta.get("per_joint"):
-            value = _broadcast(value, n, label, section, name)
-        _check_range(meta, value, label, section, name)
+            value = _broadcast(value, n, src, section, name)
+        _check_range(meta, value, src, section, name)
         kwargs[name] = value
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as err:
         if isinstance(err, ConfigError):
             raise
-        raise ConfigRangeError(f"{label}: [{section}]: {err}") from err
+        raise ConfigRangeError(f"{src.at(section)}: {err}") from err
 
 
 def _default(fld: dataclasses.Field[Any]) -> Any:
@@ -233,26 +399,36 @@ def _default(fld: dataclasses.Field[Any]) -> Any:
     raise AssertionError(f"schema field {fld.name} has no default")  # pragma: no cover
 
 
-def _default_per_joint(value: tuple[float, ...], n: int, label: str, section: str, key: str) -> Any:
+def _default_per_joint(
+    value: tuple[float, ...], n: int, src: _Sources, section: str, key: str
+) -> Any:
     if len(value) == 1 or len(value) == n:
         return value
     if len(value) > n:
         return value[:n]  # defaults are listed for the 5 joints of the default robot
     raise MissingValueError(
-        f"{label}: {_where(section, key)}: required for a robot of {n} joints "
-        f"(the built-in default covers only {len(value)})"
+        f"{src.at(section, key)}: required for a robot of {n} joints "
+        f"(the built-in default covers only {len(value)}{_joints_note(src)})"
     )
 
 
-def _broadcast(value: tuple[float, ...], n: int, label: str, section: str, key: str) -> Any:
+def _broadcast(value: tuple[float, ...], n: int, src: _Sources, section: str, key: str) -> Any:
     if len(value) == 1:
         return value * n
     if len(value) != n:
         raise ConfigRangeError(
-            f"{label}: {_where(section, key)}: expected one value per joint ({n}), "
+            f"{src.at(section, key)}: expected one value per joint ({n}{_joints_note(src)}), "
             f"found {len(value)}"
         )
     return value
+
+
+def _joints_note(src: _Sources) -> str:
+    """``, robot.joints set by X`` when an option or a variable (not the file) set them."""
+    origin = src.origin("robot.joints")
+    if origin is None:
+        return ""
+    return f", robot.joints set by {'an override' if origin == _OVERRIDE else origin}"
 
 
 def _type_name(hint: Any) -> str:
@@ -264,25 +440,25 @@ def _type_name(hint: Any) -> str:
     return names.get(hint, str(hint))
 
 
-def _coerce(hint: Any, value: Any, label: str, section: str, key: str) -> Any:
+def _coerce(hint: Any, value: Any, src: _Sources, section: str, key: str) -> Any:
     """Check ``value`` against the annotation ``hint``; return it in the field's type."""
     origin = typing.get_origin(hint)
     if origin is tuple:
         (item, _ellipsis) = typing.get_args(hint)
         items = value if isinstance(value, list) else [value]
-        return tuple(_coerce_scalar(item, v, label, section, key, hint) for v in items)
+        return tuple(_coerce_scalar(item, v, src, section, key, hint) for v in items)
     if origin in (typing.Union, types.UnionType):  # pragma: no cover - not used yet
-        raise ConfigTypeError(f"{label}: {_where(section, key)}: unsupported type {hint}")
-    return _coerce_scalar(hint, value, label, section, key, hint)
+        raise ConfigTypeError(f"{src.at(section, key)}: unsupported type {hint}")
+    return _coerce_scalar(hint, value, src, section, key, hint)
 
 
-def _coerce_scalar(item: Any, value: Any, label: str, section: str, key: str, hint: Any) -> Any:
+def _coerce_scalar(item: Any, value: Any, src: _Sources, section: str, key: str, hint: Any) -> Any:
     ok: bool
     if item is float:
         ok = isinstance(value, int | float) and not isinstance(value, bool)
         if ok and not math.isfinite(value):
             raise ConfigRangeError(
-                f"{label}: {_where(section, key)}: expected a finite number, found {value!r}"
+                f"{src.at(section, key)}: expected a finite number, found {value!r}"
             )
         value = float(value) if ok else value
     elif item is int:
@@ -295,7 +471,7 @@ def _coerce_scalar(item: Any, value: Any, label: str, section: str, key: str, hi
         raise AssertionError(f"unsupported schema type {item!r}")
     if not ok:
         raise ConfigTypeError(
-            f"{label}: {_where(section, key)}: expected {_type_name(hint)}, "
+            f"{src.at(section, key)}: expected {_type_name(hint)}, "
             f"found {type(value).__name__} {value!r}"
         )
     return value
@@ -309,13 +485,15 @@ _COMPARE: dict[str, Callable[[float, float], bool]] = {
 }
 
 
-def _check_range(meta: Mapping[str, Any], value: Any, label: str, section: str, key: str) -> None:
+def _check_range(
+    meta: Mapping[str, Any], value: Any, src: _Sources, section: str, key: str
+) -> None:
     values = value if isinstance(value, tuple) else (value,)
     choices = meta.get("choices")
     for v in values:
         if choices is not None and v not in choices:
             raise ConfigRangeError(
-                f"{label}: {_where(section, key)}: expected one of "
+                f"{src.at(section, key)}: expected one of "
                 f"{', '.join(map(str, choices))}, found {v!r}"
             )
         if isinstance(v, bool) or not isinstance(v, int | float):
@@ -328,22 +506,22 @@ def _check_range(meta: Mapping[str, Any], value: Any, label: str, section: str, 
         ):
             if bound is not None and not _COMPARE[op](v, bound):
                 raise ConfigRangeError(
-                    f"{label}: {_where(section, key)}: expected a value {op} {bound}, found {v!r}"
+                    f"{src.at(section, key)}: expected a value {op} {bound}, found {v!r}"
                 )
 
 
-def _check_cross_fields(cfg: Config, label: str) -> None:
+def _check_cross_fields(cfg: Config, src: _Sources) -> None:
     robot = cfg.robot
     if len(robot.node_ids) != robot.n:
         raise ConfigRangeError(
-            f"{label}: [robot] node_ids: expected one node id per joint ({robot.n}), "
+            f"{src.at('robot', 'node_ids')}: expected one node id per joint ({robot.n}), "
             f"found {len(robot.node_ids)}"
         )
     if len(set(robot.node_ids)) != len(robot.node_ids) or not all(
         1 <= i <= _MAX_NODE_ID for i in robot.node_ids
     ):
         raise ConfigRangeError(
-            f"{label}: [robot] node_ids: expected distinct ids in 1..{_MAX_NODE_ID}, "
+            f"{src.at('robot', 'node_ids')}: expected distinct ids in 1..{_MAX_NODE_ID}, "
             f"found {list(robot.node_ids)}"
         )
     pairs = (
@@ -372,17 +550,19 @@ def _check_cross_fields(cfg: Config, label: str) -> None:
     for section, lo_key, lo, hi_key, hi in pairs:
         for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
             if not a < b:
+                # blame the bound an option or a variable changed, else the file's lower one
+                key = hi_key if src.origin(f"{section}.{hi_key}") else lo_key
                 raise ConfigRangeError(
-                    f"{label}: [{section}] {lo_key}: expected {lo_key} < {hi_key} "
+                    f"{src.at(section, key)}: expected {lo_key} < {hi_key} "
                     f"for joint {i + 1}, found {a!r} >= {b!r}"
                 )
     if cfg.patient.payload_joint > robot.n:
         raise ConfigRangeError(
-            f"{label}: [patient] payload_joint: expected a joint in 1..{robot.n}, "
+            f"{src.at('patient', 'payload_joint')}: expected a joint in 1..{robot.n}, "
             f"found {cfg.patient.payload_joint}"
         )
     if cfg.session.seed < 0:  # pragma: no cover - guarded by the field range
-        raise ConfigRangeError(f"{label}: [session] seed: expected >= 0")
+        raise ConfigRangeError(f"{src.at('session', 'seed')}: expected >= 0")
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
