@@ -1,56 +1,274 @@
 """PNG figures of a session, in the style of the paper's Figures 2–6.
 
 - ``velocity.png``: desired vs measured joint velocity, one panel per joint (Fig. 2/4);
-- ``velocity_error.png``: velocity tracking error per joint (Fig. 3/5);
+- ``velocity_error.png``: velocity tracking error per joint (Fig. 3/5), with the RMS of
+  every run per joint in a legend right of each panel;
 - ``torque.png``: commanded torque with the amplitude limits;
-- ``torque_increment.png``: torque increment per sample with the rate limits (Fig. 6);
-- ``psi.png``: evolution of the diagonal of the estimated PPJM ψ̂ (when logged).
+- ``torque_increment.png``: torque increment per sample (light) and its RMS over a
+  50 ms sliding window (bold), with the rate limits (Fig. 6);
+- ``psi.png``: the diagonal of the estimated PPJM ψ̂ (when logged): one row per joint,
+  one column per estimate.
 
-Several analyses can be overlaid (one colour each) for comparisons.
+Several analyses can be overlaid, one colour each (the same in every figure), named
+in a legend at figure level, under the title and above the first panel.
+
+Layout is fixed in inches, computed before drawing: ``tight_layout`` would measure
+every text first, which costs a third of a figure.
 """
 
 from __future__ import annotations
 
+import math
+from collections import Counter
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from exo_hil.report.analysis import Analysis, FloatArray
+from exo_hil.report.series import Series
 
-_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
+#: colours of the runs (or of the joints, in a one-run figure), in order
+PALETTE = (
+    "tab:blue",
+    "tab:red",
+    "tab:green",
+    "tab:purple",
+    "tab:orange",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+)
+#: sliding window of the RMS drawn over the torque increments
+RMS_WINDOW_S = 0.05
+
+#: legend at figure level: at most this many columns
+LEGEND_NCOL_MAX = 4
+_LEGEND_FONT_PT = 8.0
+_SIDE_FONT_PT = 7.0
+_TITLE_TOP_IN = 0.12  # from the top edge of the figure to the top of the title
+_TITLE_IN = 0.42  # the title and the gap under it
+_LEGEND_ROW_IN = 0.19  # one row of the figure legend (8 pt text, 0.5 em spacing)
+_LEGEND_PAD_IN = 0.12  # gap between the figure legend and the axes
+_COL_TITLE_IN = 0.28  # column titles over the first row of axes
+_LEFT_IN = 0.95
+_RIGHT_IN = 0.2
+_BOTTOM_IN = 0.5
+_COL_GAP_IN = 1.0  # between columns of axes: room for the next column's labels
+_AXES_W_IN = 7.85  # width of the axes of a one-column figure
+_SIDE_IN = 1.05  # right margin holding a legend beside each panel
+_PANEL_H_IN = 1.9
+_DPI = 110
 
 
-def _figure(n: int, title: str):  # type: ignore[no-untyped-def]
+def colour(k: int) -> str:
+    """The colour of run (or joint) ``k``."""
+    return PALETTE[k % len(PALETTE)]
+
+
+def rolling_rms(x: FloatArray, window: int) -> FloatArray:
+    """RMS of ``x`` over the last ``window`` samples (fewer at the start)."""
+    x = np.asarray(x, dtype=float)
+    c = np.concatenate(([0.0], np.cumsum(x * x)))
+    idx = np.arange(1, len(x) + 1)
+    lo = np.maximum(idx - max(int(window), 1), 0)
+    # round-off of the running sum can leave a tiny negative difference
+    out: FloatArray = np.sqrt(np.maximum(c[idx] - c[lo], 0.0) / (idx - lo))
+    return out
+
+
+def band_alpha(lines: int) -> float:
+    """Opacity of a raw Δu trace drawn light under its RMS, when ``lines`` of them
+    overlap: they stay see-through together."""
+    return 0.25 / math.sqrt(max(lines, 1))
+
+
+def window_samples(t: FloatArray, window_s: float = RMS_WINDOW_S) -> int:
+    """Samples in ``window_s`` at the median sample period of ``t`` (at least 1)."""
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    return max(1, round(window_s / max(dt, 1e-9)))
+
+
+def run_labels(analyses: Sequence[Analysis]) -> list[str]:
+    """A legend label per run, all different: the controller; where two runs share it,
+    the log's file stem appended; where that still collides, the run's index."""
+    labels = [a.controller or a.name or "run" for a in analyses]
+
+    def colliding(ls: list[str]) -> set[str]:
+        return {label for label, count in Counter(ls).items() if count > 1}
+
+    twice = colliding(labels)
+    labels = [
+        f"{label} ({Path(a.path).stem[-24:]})" if label in twice and a.path else label
+        for label, a in zip(labels, analyses, strict=True)
+    ]
+    twice = colliding(labels)
+    labels = [f"{label} #{k + 1}" if label in twice else label for k, label in enumerate(labels)]
+    while twice := colliding(labels):  # only if a label already ended in "#k"
+        labels = [f"{label}'" if label in twice else label for label in labels]
+    return labels
+
+
+@dataclass(frozen=True)
+class FigureLayout:
+    """Geometry of a figure, in inches, decided before anything is drawn."""
+
+    width: float
+    height: float
+    top: float  #: margin above the first row of axes
+    right: float
+    ncol: int  #: columns of the figure legend
+    rows: int  #: rows of the figure legend
+    legend_top: float  #: from the top edge of the figure to the top of its legend
+
+
+def _text_width_in(label: str, size_pt: float) -> float:
+    """A generous estimate of the width of ``label`` (DejaVu Sans averages ~0.55 em a
+    character; mathtext markup counts as text, so it only overestimates)."""
+    return len(label) * 0.6 * size_pt / 72
+
+
+def legend_columns(labels: Sequence[str], avail_in: float, size_pt: float = _LEGEND_FONT_PT) -> int:
+    """Columns of a legend of ``labels`` that fit in ``avail_in`` (at most 4)."""
+    if not labels:
+        return 1
+    # a column: handle (2 em), pad (0.8 em), text, spacing to the next (2 em)
+    col = (4.8 * size_pt) / 72 + max(_text_width_in(label, size_pt) for label in labels)
+    fit = int(avail_in // col) if col > 0 else LEGEND_NCOL_MAX
+    return max(1, min(LEGEND_NCOL_MAX, len(labels), fit))
+
+
+def figure_layout(
+    legend_labels: Sequence[str],
+    rows: int,
+    *,
+    cols: int = 1,
+    axes_w: float = _AXES_W_IN,
+    panel_h: float = _PANEL_H_IN,
+    right: float = _RIGHT_IN,
+    legend_title: bool = False,
+    col_titles: bool = False,
+) -> FigureLayout:
+    """Size and margins of a figure of ``rows`` x ``cols`` panels with a figure-level
+    legend of ``legend_labels`` under the title: the top margin grows with the
+    legend's rows, so the legend never reaches the axes."""
+    width = _LEFT_IN + cols * axes_w + (cols - 1) * _COL_GAP_IN + right
+    ncol = legend_columns(legend_labels, width - 0.3)
+    n_rows = -(-len(legend_labels) // ncol) + (1 if legend_title else 0) if legend_labels else 0
+    legend_top = _TITLE_TOP_IN + _TITLE_IN
+    top = legend_top + n_rows * _LEGEND_ROW_IN + (_LEGEND_PAD_IN if n_rows else 0.0)
+    top += _COL_TITLE_IN if col_titles else 0.0
+    height = top + rows * panel_h + _BOTTOM_IN
+    return FigureLayout(width, height, top, right, ncol, n_rows, legend_top)
+
+
+def fixed_layout(  # type: ignore[no-untyped-def]
+    fig,
+    *,
+    top_in: float = 0.55,
+    bottom_in: float = _BOTTOM_IN,
+    right_in: float = _RIGHT_IN,
+    left_in: float = _LEFT_IN,
+    col_gap_in: float = _COL_GAP_IN,
+) -> None:
+    """Margins in inches, the same for every figure of a kind: room for the two-line
+    joint labels on the left, the title (and legend) on top and the time axis below.
+    ``tight_layout`` would measure every text first, which costs a third of a figure."""
+    width, height = fig.get_size_inches()
+    cols = fig.axes[0].get_gridspec().ncols if fig.axes else 1
+    axes_w = max((width - left_in - right_in - (cols - 1) * col_gap_in) / cols, 1e-3)
+    fig.subplots_adjust(
+        left=left_in / width,
+        right=1 - right_in / width,
+        top=1 - top_in / height,
+        bottom=bottom_in / height,
+        hspace=0.18,
+        wspace=col_gap_in / axes_w,
+    )
+
+
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.9 * n + 1.0), sharex=True, squeeze=False)
-    fig.suptitle(title)
-    return fig, [row[0] for row in axes]
+    return plt
 
 
-def fixed_layout(fig, *, top_in: float = 0.55, bottom_in: float = 0.5) -> None:  # type: ignore[no-untyped-def]
-    """Margins in inches, the same for every figure of a kind: room for the two-line
-    joint labels on the left, the title on top and the time axis below.
-    ``tight_layout`` would measure every text first, which costs a third of a figure."""
-    width, height = fig.get_size_inches()
-    fig.subplots_adjust(
-        left=0.95 / width,
-        right=1 - 0.2 / width,
-        top=1 - top_in / height,
-        bottom=bottom_in / height,
-        hspace=0.18,
+def new_figure(
+    title: str, layout: FigureLayout, rows: int, cols: int = 1, **kw: Any
+) -> tuple[Any, list[list[Any]]]:
+    """A figure of ``rows`` x ``cols`` panels (shared time axis) laid out by ``layout``."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(layout.width, layout.height), sharex=True, squeeze=False
+    )
+    fig.suptitle(title, y=1 - _TITLE_TOP_IN / layout.height, va="top", **kw)
+    fixed_layout(fig, top_in=layout.top, right_in=layout.right)
+    return fig, [list(row) for row in axes]
+
+
+def figure_legend(
+    fig: Any, layout: FigureLayout, handles: Sequence[Any], labels: Sequence[str], **kw: Any
+) -> Any:
+    """The legend of the whole figure, under the title, centred over the axes."""
+    left = _LEFT_IN / layout.width
+    right = 1 - layout.right / layout.width
+    return fig.legend(
+        list(handles),
+        list(labels),
+        loc="upper center",
+        bbox_to_anchor=((left + right) / 2, 1 - layout.legend_top / layout.height),
+        ncol=layout.ncol,
+        fontsize=_LEGEND_FONT_PT,
+        title_fontsize=_LEGEND_FONT_PT,
+        frameon=False,
+        borderpad=0.0,
+        borderaxespad=0.0,
+        **kw,
     )
 
 
-def _finish(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
-    import matplotlib.pyplot as plt
+def side_legend(ax: Any, **kw: Any) -> Any:
+    """A panel's legend outside its axes, on the right (in the reserved margin)."""
+    return ax.legend(
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        borderaxespad=0.0,
+        fontsize=_SIDE_FONT_PT,
+        title_fontsize=_SIDE_FONT_PT,
+        frameon=False,
+        handlelength=1.5,
+        **kw,
+    )
 
-    fixed_layout(fig)
-    fig.savefig(path, dpi=110)
+
+def line(colour_: str, **kw: Any) -> Any:
+    """A legend handle: a line that is drawn nowhere."""
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], color=colour_, **kw)
+
+
+def _style(ax: Any, x_bins: int = 6) -> None:
+    """Grid, and a few ticks: at most 5 intervals on y (a 1.9 in panel reads well
+    with them), ``x_bins`` on the time axis. Every tick is a few artists to make and
+    draw, on every panel: ticks are most of the time of a figure."""
+    from matplotlib.ticker import MaxNLocator
+
+    steps = [1, 2, 2.5, 5, 10]
+    ax.yaxis.set_major_locator(MaxNLocator(nbins=5, steps=steps))
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=x_bins, steps=steps))
+    ax.grid(alpha=0.3)
+
+
+def _finish(fig: Any, path: Path) -> Path:
+    plt = _pyplot()
+    fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return path
 
@@ -76,89 +294,143 @@ def envelope(t: FloatArray, y: FloatArray, points: int = 2000) -> tuple[FloatArr
     return t[idx], y[idx]
 
 
+def _psi_label(key: str) -> str:
+    """``psi1`` -> ``$\\hat\\psi_{1}$``; other keys as they are."""
+    sub = key[3:] if key.startswith("psi") else ""
+    return f"$\\hat\\psi_{{{sub}}}$" if sub.isdigit() else key
+
+
+def _ended_early(with_series: Sequence[Analysis]) -> list[bool]:
+    """Per run: whether it ends (more than a sample) before the longest one."""
+    ends = [float(a.series.t_s[-1]) if a.series is not None else 0.0 for a in with_series]
+    s0 = with_series[0].series
+    dt = float(np.median(np.diff(s0.t_s))) if s0 is not None and len(s0.t_s) > 1 else 0.0
+    return [end < max(ends) - 1.5 * dt for end in ends]
+
+
 def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> list[Path]:
     """Write every figure for ``analyses`` (overlaid) into ``out_dir``; return the paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     with_series = [a for a in analyses if a.series is not None and len(a.series.t_s)]
     if not with_series:
         return []
+    series = [a.series for a in with_series if a.series is not None]
     n = len(with_series[0].joints)
-    paths = []
     joints = with_series[0].joints
-    # desired vs measured velocity
-    fig, axes = _figure(n, "Joint velocity: desired vs measured")
-    first = with_series[0].series
-    assert first is not None
+    labels = run_labels(with_series)
+    run_handles = [line(colour(k), lw=1.4) for k in range(len(series))]
+    paths = []
+    # desired vs measured velocity; the end of a run that stopped early marked with x
+    early = _ended_early(with_series)
+    longest = max(series, key=lambda s: float(s.t_s[-1]))
+    leg_h = [line("k", ls="--", lw=1.2), *run_handles]
+    leg_l = ["desired", *labels]
+    if any(early):
+        leg_h.append(line("k", ls="none", marker="x", ms=6, mew=1.5))
+        leg_l.append("end of a run that stopped early")
+    layout = figure_layout(leg_l, n)
+    fig, grid = new_figure("Joint velocity: desired vs measured", layout, n)
+    axes = [row[0] for row in grid]
     for i, ax in enumerate(axes):
-        ax.plot(*envelope(first.t_s, first.dq_ref[:, i]), "k--", lw=1.2, label="desired")
-        for k, a in enumerate(with_series):
-            s = a.series
-            assert s is not None
-            ax.plot(*envelope(s.t_s, s.dq[:, i]), color=_COLOURS[k % 6], lw=0.9, label=a.controller)
+        ax.plot(*envelope(longest.t_s, longest.dq_ref[:, i]), "k--", lw=1.2)
+        for k, s in enumerate(series):
+            ax.plot(*envelope(s.t_s, s.dq[:, i]), color=colour(k), lw=0.9)
+            if early[k]:
+                ax.plot(s.t_s[-1], s.dq[-1, i], "x", color=colour(k), ms=7, mew=1.8, zorder=5)
         ax.set_ylabel(f"{joints[i]}\nrad/s", fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8, ncol=len(with_series) + 1)
+        _style(ax)
+    figure_legend(fig, layout, leg_h, leg_l)
     axes[-1].set_xlabel("time (s)")
     paths.append(_finish(fig, out_dir / f"{prefix}velocity.png"))
-    # velocity error
-    fig, axes = _figure(n, "Velocity tracking error y_d − y")
+    # velocity error; the RMS of each run beside each panel
+    layout = figure_layout(labels, n, right=_SIDE_IN + _RIGHT_IN)
+    fig, grid = new_figure("Velocity tracking error y_d − y", layout, n)
+    axes = [row[0] for row in grid]
     for i, ax in enumerate(axes):
-        for k, a in enumerate(with_series):
-            s = a.series
-            assert s is not None
-            rms = a.rms_velocity_error[i]
-            ax.plot(
-                *envelope(s.t_s, s.dq_ref[:, i] - s.dq[:, i]),
-                color=_COLOURS[k % 6],
-                lw=0.8,
-                label=f"{a.controller} (RMS {rms:.4f})",
-            )
+        lines = []
+        for k, s in enumerate(series):
+            lines += ax.plot(*envelope(s.t_s, s.dq_ref[:, i] - s.dq[:, i]), color=colour(k), lw=0.8)
+        rms = [a.rms_velocity_error[i] for a in with_series]
+        side_legend(ax, handles=lines, labels=[f"{v:.3g}" for v in rms], title="RMS (rad/s)")
         ax.set_ylabel(f"{joints[i]}\nrad/s", fontsize=8)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7)
+        _style(ax)
+    figure_legend(fig, layout, run_handles, labels)
     axes[-1].set_xlabel("time (s)")
     paths.append(_finish(fig, out_dir / f"{prefix}velocity_error.png"))
-    # torque and torque increment with their limits
-    for name, title, key in (
-        ("torque.png", "Commanded torque u with the amplitude limits", "u"),
-        ("torque_increment.png", "Torque increment Δu per sample with the rate limits", "du"),
-    ):
-        fig, axes = _figure(n, title)
-        for i, ax in enumerate(axes):
-            audit = with_series[0].audit[i]
-            limit = audit.u_limit if key == "u" else audit.du_limit
-            for k, a in enumerate(with_series):
-                s = a.series
-                assert s is not None
-                values = s.u_cmd[:, i]
-                t = s.t_s
-                if key == "du":
-                    values = np.diff(values)
-                    t = t[1:]
-                ax.plot(*envelope(t, values), color=_COLOURS[k % 6], lw=0.8, label=a.controller)
-            for sign in (1, -1):
-                ax.axhline(sign * limit, color="k", ls=":", lw=1.0)
-            ax.set_ylabel(f"{joints[i]}\n{'N·m' if key == 'u' else 'N·m/sample'}", fontsize=8)
-            ax.grid(alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize=8, ncol=len(with_series))
-        axes[-1].set_xlabel("time (s)")
-        paths.append(_finish(fig, out_dir / f"{prefix}{name}"))
-    # PPJM estimates
-    psi_keys = sorted({key for a in with_series for key in (a.series.psi_diag if a.series else {})})
+    # torque, with the amplitude limits
+    leg_h = [*run_handles, line("k", ls=":", lw=1.0)]
+    layout = figure_layout([*labels, "limits ±U"], n)
+    fig, grid = new_figure("Commanded torque u with the amplitude limits", layout, n)
+    axes = [row[0] for row in grid]
+    for i, ax in enumerate(axes):
+        for k, s in enumerate(series):
+            ax.plot(*envelope(s.t_s, s.u_cmd[:, i]), color=colour(k), lw=0.8)
+        limit = with_series[0].audit[i].u_limit
+        for sign in (1, -1):
+            ax.axhline(sign * limit, color="k", ls=":", lw=1.0)
+        ax.set_ylabel(f"{joints[i]}\nN·m", fontsize=8)
+        _style(ax)
+    figure_legend(fig, layout, leg_h, [*labels, "limits ±U"])
+    axes[-1].set_xlabel("time (s)")
+    paths.append(_finish(fig, out_dir / f"{prefix}torque.png"))
+    # torque increment: raw (light) and its sliding RMS (bold): when the rate limit
+    # binds every sample, Δu alternates between ±Δu_max and the raw trace is a band
+    note = f"light: Δu per sample; bold: its RMS over {RMS_WINDOW_S * 1e3:.0f} ms"
+    leg_h = [*run_handles, line("k", ls=":", lw=1.0)]
+    leg_l = [*labels, "limits ±Δu"]
+    layout = figure_layout(leg_l, n, legend_title=True)
+    fig, grid = new_figure("Torque increment Δu per sample with the rate limits", layout, n)
+    axes = [row[0] for row in grid]
+    du = [np.diff(s.u_cmd, axis=0) for s in series]
+    windows = [window_samples(s.t_s) for s in series]
+    alpha = band_alpha(len(series))
+    for i, ax in enumerate(axes):
+        for k, s in enumerate(series):
+            t = s.t_s[1:]
+            ax.plot(*envelope(t, du[k][:, i]), color=colour(k), lw=0.4, alpha=alpha)
+            du_rms = rolling_rms(du[k][:, i], windows[k])
+            ax.plot(*envelope(t, du_rms), color=colour(k), lw=1.4, zorder=3)  # over every band
+        limit = with_series[0].audit[i].du_limit
+        for sign in (1, -1):
+            ax.axhline(sign * limit, color="k", ls=":", lw=1.0)
+        ax.set_ylabel(f"{joints[i]}\nN·m/sample", fontsize=8)
+        _style(ax)
+    figure_legend(fig, layout, leg_h, leg_l, title=note)
+    axes[-1].set_xlabel("time (s)")
+    paths.append(_finish(fig, out_dir / f"{prefix}torque_increment.png"))
+    # PPJM estimates: a row per joint, a column per estimate, a line per run
+    psi_keys = sorted({key for s in series for key in s.psi_diag})
     if psi_keys:
-        fig, axes = _figure(len(psi_keys), "Diagonal of the estimated PPJM")
-        for ax, key in zip(axes, psi_keys, strict=True):
-            for a in with_series:
-                s = a.series
-                if s is None or key not in s.psi_diag:
-                    continue
-                for i in range(s.psi_diag[key].shape[1]):
-                    label = f"{a.controller} {i + 1}"
-                    ax.plot(*envelope(s.t_s, s.psi_diag[key][:, i]), lw=0.8, label=label)
-            ax.set_ylabel(key, fontsize=8)
-            ax.set_yscale("symlog", linthresh=1e-4)
-            ax.grid(alpha=0.3)
-            ax.legend(loc="upper right", fontsize=7, ncol=5)
-        axes[-1].set_xlabel("time (s)")
-        paths.append(_finish(fig, out_dir / f"{prefix}psi.png"))
+        paths.append(_psi_figure(series, labels, joints, psi_keys, out_dir / f"{prefix}psi.png"))
     return paths
+
+
+def _psi_figure(
+    series: Sequence[Series], labels: list[str], joints: list[str], keys: list[str], path: Path
+) -> Path:
+    n, cols = len(joints), len(keys)
+    layout = figure_layout(
+        labels, n, cols=cols, axes_w=_AXES_W_IN if cols == 1 else 4.2, col_titles=cols > 1
+    )
+    fig, grid = new_figure("Diagonal of the estimated PPJM ψ̂", layout, n, cols)
+    points = 2000 if cols == 1 else 1000  # ~2 samples a pixel column of the narrower axes
+    for c, key in enumerate(keys):
+        name = _psi_label(key)
+        if cols > 1:  # as figure text: an axes title would be placed by measuring the axes
+            box = grid[0][c].get_position()
+            y = box.y1 + 0.06 / layout.height
+            fig.text((box.x0 + box.x1) / 2, y, name, ha="center", va="bottom", fontsize=10)
+        for i in range(n):
+            ax = grid[i][c]
+            for k, s in enumerate(series):
+                values = s.psi_diag.get(key)
+                if values is None or values.ndim != 2 or i >= values.shape[1]:
+                    continue
+                ax.plot(*envelope(s.t_s, values[:, i], points), color=colour(k), lw=0.9)
+            ax.ticklabel_format(axis="y", useOffset=False)
+            ax.set_ylabel(joints[i] if cols > 1 else f"{joints[i]}\n{name}", fontsize=8)
+            ax.tick_params(axis="y", labelsize=8)
+            _style(ax, x_bins=4 if cols > 1 else 6)
+        grid[-1][c].set_xlabel("time (s)")
+    figure_legend(fig, layout, [line(colour(k), lw=1.4) for k in range(len(series))], labels)
+    return _finish(fig, path)

@@ -19,29 +19,25 @@ from typing import Any
 import numpy as np
 
 from exo_hil.report.analysis import Analysis
-from exo_hil.report.plots import envelope, fixed_layout
-
-_COLOURS = (
-    "tab:blue",
-    "tab:red",
-    "tab:green",
-    "tab:purple",
-    "tab:orange",
-    "tab:brown",
-    "tab:pink",
-    "tab:olive",
-    "tab:cyan",
+from exo_hil.report.plots import (
+    PALETTE,
+    RMS_WINDOW_S,
+    band_alpha,
+    colour,
+    envelope,
+    figure_layout,
+    figure_legend,
+    fixed_layout,
+    line,
+    new_figure,
+    rolling_rms,
+    side_legend,
+    window_samples,
 )
+
 _DPI = 110
-_RMS_WINDOW_S = 0.05
-
-
-def _rolling_rms(x: np.ndarray, window: int) -> np.ndarray:
-    """RMS of ``x`` over the last ``window`` samples (fewer at the start)."""
-    c = np.concatenate(([0.0], np.cumsum(x * x)))
-    idx = np.arange(1, len(x) + 1)
-    lo = np.maximum(idx - window, 0)
-    return np.sqrt((c[idx] - c[lo]) / (idx - lo))
+_PANEL_H_IN = 1.7
+_SIDE_IN = 1.2  # right margin: the legends of u and Δu, beside their panels
 
 
 def _limits(ax: Any, limit: float, peak: float) -> None:
@@ -67,56 +63,51 @@ def relabel(a: Analysis, label: str) -> Analysis:
 
 
 def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
-    """Velocity tracking per joint, then u and Δu of all joints with their limits."""
+    """Velocity tracking per joint, then u and Δu of all joints with their limits.
+
+    The legend of the velocity panels is the figure's, under the title; those of u and
+    Δu (a colour per joint) are right of their panels: inside, they would hide the
+    curves (the RMS of Δu runs along the limit when the rate limit binds)."""
     s = a.series
     if s is None or not len(s.t_s):
         return None
     plt = _pyplot()
     n = len(a.joints)
-    fig, axes = plt.subplots(n + 2, 1, figsize=(9, 1.7 * (n + 2) + 1.0), sharex=True, squeeze=False)
-    axes = [row[0] for row in axes]
-    fig.suptitle(title, fontsize=11)
+    labels = ["$y_{d,i}$ desired", "$y_i$ measured (joint $i$ of the panel)"]
+    layout = figure_layout(labels, n + 2, panel_h=_PANEL_H_IN, right=_SIDE_IN + 0.2)
+    fig, grid = new_figure(title, layout, n + 2, fontsize=11)
+    axes = [row[0] for row in grid]
     letters = "abcdefgh"
     for i in range(n):
         ax = axes[i]
-        desired, measured = f"$y_{{d,{i + 1}}}$ desired", f"$y_{i + 1}$ measured"
-        ax.plot(*envelope(s.t_s, s.dq_ref[:, i]), "k--", lw=1.2, label=desired)
-        ax.plot(*envelope(s.t_s, s.dq[:, i]), color="tab:blue", lw=0.9, label=measured)
+        ax.plot(*envelope(s.t_s, s.dq_ref[:, i]), "k--", lw=1.2)
+        ax.plot(*envelope(s.t_s, s.dq[:, i]), color="tab:blue", lw=0.9)
         ax.set_ylabel(f"({letters[i]}) {a.joints[i]}\nrad/s", fontsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7, ncol=2)
+    figure_legend(fig, layout, [line("k", ls="--", lw=1.2), line("tab:blue", lw=0.9)], labels)
     du = np.diff(s.u_cmd, axis=0)
     # (d) u per joint with the amplitude limits
     ax = axes[n]
     limit = a.audit[0].u_limit
     for i in range(n):
-        colour = _COLOURS[i % len(_COLOURS)]
-        ax.plot(*envelope(s.t_s, s.u_cmd[:, i]), color=colour, lw=0.8, label=f"$u_{i + 1}$")
+        ax.plot(*envelope(s.t_s, s.u_cmd[:, i]), color=colour(i), lw=0.8, label=f"$u_{i + 1}$")
     _limits(ax, limit, float(np.max(np.abs(s.u_cmd))) if s.u_cmd.size else 0.0)
     ax.set_ylabel(f"({letters[n]}) u\nN·m", fontsize=8)
-    ax.legend(loc="upper right", fontsize=7, ncol=n)
+    side_legend(ax, title="u; limits ±U")
     # (e) Δu: raw (light) and its RMS over a sliding window (bold): when the QP's box
     # binds every sample, Δu alternates between ±Δu_max and the raw trace is a solid band
     ax = axes[n + 1]
     limit = a.audit[0].du_limit
     t = s.t_s[1:]
-    window = max(1, round(_RMS_WINDOW_S / max(float(np.median(np.diff(s.t_s))), 1e-9)))
+    window = window_samples(s.t_s)
     for i in range(n):
-        colour = _COLOURS[i % len(_COLOURS)]
-        ax.plot(*envelope(t, du[:, i]), color=colour, lw=0.4, alpha=0.25, rasterized=True)
-        rms = _rolling_rms(du[:, i], window)
-        ax.plot(*envelope(t, rms), color=colour, lw=1.4, label=f"$Δu_{i + 1}$ RMS")
+        ax.plot(*envelope(t, du[:, i]), color=colour(i), lw=0.4, alpha=band_alpha(n))
+        rms = rolling_rms(du[:, i], window)
+        ax.plot(*envelope(t, rms), color=colour(i), lw=1.4, label=f"$Δu_{i + 1}$")
     _limits(ax, limit, float(np.max(np.abs(du))) if du.size else 0.0)
     ax.set_ylabel(f"({letters[n + 1]}) Δu\nN·m/sample", fontsize=8)
-    ax.legend(
-        loc="upper right",
-        fontsize=7,
-        ncol=n,
-        title=f"light: Δu; bold: RMS over {_RMS_WINDOW_S * 1e3:.0f} ms",
-        title_fontsize=7,
-    )
+    side_legend(ax, title=f"light: Δu\nbold: RMS, {RMS_WINDOW_S * 1e3:.0f} ms")
     axes[-1].set_xlabel("time (s)")
-    fixed_layout(fig)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
@@ -139,7 +130,7 @@ def rms_figure(
     width = 0.8 / max(len(bars), 1)
     fig, ax = plt.subplots(figsize=(9, 4.8))
     x = np.arange(n)
-    colours = {name.split(" ")[0]: _COLOURS[k % len(_COLOURS)] for k, name in enumerate(ours)}
+    colours = {name.split(" ")[0]: PALETTE[k % len(PALETTE)] for k, name in enumerate(ours)}
     for k, (label, vals, hatched) in enumerate(bars):
         colour = colours.get(label.split(" ")[0], "tab:gray")
         values = [v if np.isfinite(v) and v > 0 else np.nan for v in vals[:n]]

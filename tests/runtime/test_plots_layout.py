@@ -1,0 +1,194 @@
+"""Layout of the report figures: legends off the data, unique run labels, ψ̂ grid."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from exo_hil.report import plots
+from exo_hil.report.analysis import Analysis, JointAudit
+from exo_hil.report.series import Series
+from exo_hil.reproduce import figures
+
+JOINTS = ["shoulder_flexion", "shoulder_abduction", "elbow_flexion"]
+
+
+def _analysis(
+    controller: str, path: str, *, samples: int = 3000, seed: int = 0, psi: bool = True
+) -> Analysis:
+    rng = np.random.default_rng(seed)
+    n = len(JOINTS)
+    t = np.arange(samples) * 1e-3
+    dq_ref = np.sin(np.outer(t, np.arange(1, n + 1)))
+    dq = dq_ref + 0.02 * rng.standard_normal((samples, n))
+    u = np.cumsum(rng.choice([-0.02, 0.02], size=(samples, n)), axis=0)
+    psi_diag = (
+        {"psi1": 1 - 0.1 * rng.random((samples, n)), "psi2": 1 + t[:, None] * np.ones(n)}
+        if psi
+        else {}
+    )
+    series = Series(t, dq, dq, u, dq_ref, dq_ref, u, psi_diag)
+    audit = [
+        JointAudit(j, k + 1, 1.0, 0.02, 10.0, 0.02, 0, 0, 1.0, 0.02) for k, j in enumerate(JOINTS)
+    ]
+    rms = np.sqrt(np.mean((dq_ref - dq) ** 2, axis=0)).tolist()
+    return Analysis(
+        name="example",
+        path=path,
+        truncated=False,
+        truncation_reason="",
+        controller=controller,
+        joints=list(JOINTS),
+        samples=samples,
+        rms_velocity_error=rms,
+        rms_position_error=rms,
+        audit=audit,
+        frames=0,
+        commands=0,
+        statuses=0,
+        undecodable=0,
+        drive_clamps=[],
+        drive_rejects=[],
+        master_rejects=0,
+        events=[],
+        series=series,
+    )
+
+
+@pytest.fixture
+def kept_figures(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Any]]:
+    """The figures the code under test closes, kept open for inspection."""
+    kept: list[Any] = []
+    close = plt.close
+    monkeypatch.setattr(plt, "close", kept.append)
+    yield kept
+    for fig in kept:
+        close(fig)
+
+
+def _overlap(a: Any, b: Any) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+def _check_legends(fig: Any) -> None:
+    """No legend (figure-level or beside a panel) overlaps any axes, none leaves the
+    figure, and the figure legend stays under the title."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    width, height = fig.bbox.width, fig.bbox.height
+    boxes = [ax.get_window_extent(renderer) for ax in fig.axes]
+    legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
+    assert legends
+    for legend in legends:
+        lb = legend.get_window_extent(renderer)
+        assert lb.x0 >= 0 and lb.x1 <= width and lb.y0 >= 0 and lb.y1 <= height, lb
+        for box in boxes:
+            assert not _overlap(lb, box), (legend, lb, box)
+    title = fig._suptitle.get_window_extent(renderer)
+    for legend in fig.legends:
+        assert not _overlap(legend.get_window_extent(renderer), title)
+
+
+def test_run_labels_are_unique() -> None:
+    runs = [
+        _analysis("mfacc", "/logs/a.mcap"),
+        _analysis("mfac", "/logs/b.mcap"),
+        _analysis("mfacc", "/logs/c.mcap"),
+        _analysis("mfacc", "/other/c.mcap"),
+    ]
+    labels = plots.run_labels(runs)
+    assert labels == ["mfacc (a)", "mfac", "mfacc (c) #3", "mfacc (c) #4"]
+    assert plots.run_labels(runs[:2]) == ["mfacc", "mfac"]  # nothing to tell apart
+    relabelled = [figures.relabel(a, f"mfacc ({v})") for a, v in zip(runs, "wxyz", strict=True)]
+    assert plots.run_labels(relabelled) == [a.controller for a in relabelled]
+
+
+def test_rolling_rms_matches_a_direct_computation() -> None:
+    x = np.random.default_rng(3).standard_normal(500)
+    for window in (1, 7, 50, 600):
+        direct = [np.sqrt(np.mean(x[max(0, k - window + 1) : k + 1] ** 2)) for k in range(len(x))]
+        np.testing.assert_allclose(plots.rolling_rms(x, window), direct, rtol=1e-9, atol=1e-12)
+    assert plots.window_samples(np.arange(100) * 1e-3) == 50  # 50 ms at 1 kHz
+
+
+def test_the_figure_legend_grows_the_top_margin_by_its_rows() -> None:
+    one = plots.figure_layout(["mfacc"], 5)
+    nine = plots.figure_layout([f"mfacc (v{k})" for k in range(9)], 5)
+    assert one.rows == 1 and nine.ncol == plots.LEGEND_NCOL_MAX and nine.rows == 3
+    assert nine.top - one.top == pytest.approx(2 * plots._LEGEND_ROW_IN)  # two more rows
+    assert nine.height - nine.top == pytest.approx(one.height - one.top)  # same panels
+    wide = plots.figure_layout(["a controller with a very long label " * 2] * 4, 5)
+    assert wide.ncol == 1 and wide.rows == 4
+
+
+@pytest.mark.parametrize("runs", [1, 3, 7])
+def test_overlay_figures_keep_legends_off_the_axes(
+    runs: int, tmp_path: Path, kept_figures: list[Any]
+) -> None:
+    analyses = [
+        _analysis("mfacc", f"/logs/run-{k}-with-a-long-file-name.mcap", seed=k) for k in range(runs)
+    ]
+    if runs > 1:
+        analyses[1] = _analysis("mfac", "/logs/b.mcap", samples=1800, seed=9)  # stopped early
+    paths = plots.plot_all(analyses, tmp_path)
+    names = ["velocity", "velocity_error", "torque", "torque_increment", "psi"]
+    assert [p.name for p in paths] == [f"{name}.png" for name in names]
+    assert all(p.stat().st_size > 0 for p in paths)
+    assert len(kept_figures) == len(names)
+    by_name = dict(zip(names, kept_figures, strict=True))
+    for fig in kept_figures:
+        _check_legends(fig)
+    # every run named once, in the figure legend of each figure
+    labels = plots.run_labels(analyses)
+    assert len(set(labels)) == runs
+    for fig in kept_figures:
+        texts = [t.get_text() for t in fig.legends[0].get_texts()]
+        assert all(label in texts for label in labels)
+    # the RMS per run per joint, beside each panel of the velocity error
+    for i, ax in enumerate(by_name["velocity_error"].axes):
+        texts = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert texts == [f"{a.rms_velocity_error[i]:.3g}" for a in analyses]
+    # Δu: the legend says what the light and bold lines are
+    assert "RMS" in by_name["torque_increment"].legends[0].get_title().get_text()
+    # the run that stopped early has its end marked on every velocity panel
+    for ax in by_name["velocity"].axes:
+        marks = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
+        assert len(marks) == (1 if runs > 1 else 0)
+        if marks:
+            assert marks[0].get_xdata()[0] == pytest.approx(1.799)
+
+
+def test_psi_is_a_grid_of_joints_by_estimates(tmp_path: Path, kept_figures: list[Any]) -> None:
+    analyses = [
+        _analysis("mfacc", "/logs/a.mcap"),
+        _analysis("asmc", "/logs/b.mcap", psi=False),  # no ψ̂: keeps its colour, no line
+        _analysis("mfac", "/logs/c.mcap", seed=2),
+    ]
+    plots.plot_all(analyses, tmp_path)
+    fig = kept_figures[-1]
+    gs = fig.axes[0].get_gridspec()
+    assert (gs.nrows, gs.ncols) == (len(JOINTS), 2) and len(fig.axes) == len(JOINTS) * 2
+    colours = [plots.colour(0), plots.colour(2)]
+    for ax in fig.axes:
+        assert ax.get_yscale() == "linear"
+        assert [ln.get_color() for ln in ax.get_lines()] == colours
+    texts = [t.get_text() for t in fig.texts]
+    assert r"$\hat\psi_{1}$" in texts and r"$\hat\psi_{2}$" in texts
+    assert {ax.get_ylabel() for ax in fig.axes} == set(JOINTS)
+
+
+def test_paper_figure_legends_stay_off_the_panels(tmp_path: Path, kept_figures: list[Any]) -> None:
+    a = _analysis("mfacc", "/logs/a.mcap")
+    path = figures.paper_figure(a, "Example 2, realistic drives: mfacc", tmp_path / "f.png")
+    assert path is not None and path.stat().st_size > 0
+    (fig,) = kept_figures
+    _check_legends(fig)
+    assert len(fig.axes) == len(JOINTS) + 2
