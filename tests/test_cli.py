@@ -94,3 +94,9 @@ def test_summary_of_a_session_that_never_ran_shows_no_numbers() -> None:
     assert hip.split() == ["hip", "-", "-", "-", "10.00", "-", "0.020", "0"]
     done = SessionResult(joints=["hip"], rms_velocity_error=[0.04101], u_limit=[10.0])
     assert "0.04101" in format_summary(done)
+
+
+def test_firmware_checks_its_seed_as_run_does() -> None:
+    result = CliRunner().invoke(cli, ["firmware", "--seed", "-1"])
+    assert result.exit_code == 2
+    assert "--seed / session.seed: expected a value >= 0" in result.stderr

@@ -58,7 +58,9 @@ def serve(
 
     cfg = load_config(
         config_source,
-        overrides=overrides_from(bus__channel=channel, bus__interface=interface),
+        overrides=overrides_from(
+            bus__channel=channel, bus__interface=interface, session__seed=seed
+        ),
     )
     codec = Codec.load(cfg.bus.dbc)
     stop = stop or threading.Event()
@@ -69,7 +71,7 @@ def serve(
             codec,
             cfg,
             clock=clock or cfg.timing.clock,
-            seed=cfg.session.seed if seed is None else seed,
+            seed=cfg.session.seed,
             defects=defects,
         )
         try:

@@ -389,3 +389,14 @@ def test_latency_keeps_order_and_counts(vdir: Path) -> None:
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_a_rendezvous_path_too_long_for_a_socket_is_named(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    deep = tmp_path / ("d" * (120 - len(str(tmp_path))))
+    monkeypatch.setenv("EXOHIL_VBUS_DIR", str(deep))
+    start = time.monotonic()
+    with pytest.raises(BusError, match=r"more than a Unix socket takes \(107\)"):
+        can.Bus(interface="exovcan", channel="long")
+    assert time.monotonic() - start < 2.0  # at once, not after the 10 s connect timeout

@@ -180,6 +180,10 @@ def _try_connect(path: Path) -> socket.socket | None:
     return sock
 
 
+#: the longest path a Unix-domain socket address holds on Linux (sun_path, less its NUL)
+_SUN_PATH_MAX = 107
+
+
 def connect(
     hello: dict[str, Any],
     directory: str | os.PathLike[str] | None = None,
@@ -190,6 +194,12 @@ def connect(
     """Connect to the broker (starting one if needed) and do the hello handshake."""
     d = vbus_dir(directory)
     path = d / SOCK_NAME
+    if len(os.fsencode(path)) > _SUN_PATH_MAX:
+        raise BusError(
+            f"exovcan: the socket path {path} is {len(os.fsencode(path))} bytes, more than a"
+            f" Unix socket takes ({_SUN_PATH_MAX}); choose a shorter directory"
+            f" (${ENV_DIR})"
+        )
     deadline = time.monotonic() + timeout
     last_err: Exception | None = None
     while time.monotonic() < deadline:
