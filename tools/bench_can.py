@@ -22,6 +22,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from functools import partial
 
 import can
 
@@ -117,15 +118,15 @@ def codec_rows(clock: Callable[[], float] = time.perf_counter) -> list[tuple[str
         c = codecs[dbc]
         frames = c.encode(msg)
         nf = len(frames)
-        enc = per_call_us(lambda c=c, msg=msg: c.encode(msg), clock) / nf
-        enc_ref = per_call_us(lambda c=c, msg=msg: c.encode_reference(msg), clock) / nf
+        enc = per_call_us(partial(c.encode, msg), clock) / nf
+        enc_ref = per_call_us(partial(c.encode_reference, msg), clock) / nf
         f0 = frames[0]
-        dec = per_call_us(lambda c=c, f0=f0: c.decode(f0), clock)
-        dec_ref = per_call_us(lambda c=c, f0=f0: c.decode_reference(f0), clock)
+        dec = per_call_us(partial(c.decode, f0), clock)
+        dec_ref = per_call_us(partial(c.decode_reference, f0), clock)
         dbm = c.database.get_message_by_frame_id(f0.arbitration_id)
         sig = dbm.decode(bytes(f0.data), decode_choices=False)
-        raw_enc = per_call_us(lambda dbm=dbm, sig=sig: dbm.encode(sig, strict=True), clock)
-        raw_dec = per_call_us(lambda dbm=dbm, d=bytes(f0.data): dbm.decode(d), clock)
+        raw_enc = per_call_us(partial(dbm.encode, sig, strict=True), clock)
+        raw_dec = per_call_us(partial(dbm.decode, bytes(f0.data)), clock)
         target = TARGETS_US.get(name) if dbc == "exo.dbc" else None
         verdict = "-"
         if target is not None:

@@ -39,6 +39,7 @@ import os
 import time
 from collections.abc import Callable
 from functools import partial
+from typing import Any
 
 import numpy as np
 
@@ -51,8 +52,8 @@ T = 0.001
 C_REF = np.array([np.pi / 24, np.pi / 8, np.pi / 12, np.pi / 12, np.pi / 4])
 P_REF = np.array([6.0, 5.0, 4.0, 3.0, 2.0])
 GAMMA = {3: [255.0, 105.0, 51.0], 5: [255.0, 105.0, 51.0, 3.0, 6.0]}
-PAPER = {"rho": 1.0, "theta": 1.0, "zeta": 0.1, "lam": 0.6, "b": 1e-5}
-LIMITS = {"du_min": -0.02, "du_max": 0.02, "u_min": -10.0, "u_max": 10.0}
+PAPER: dict[str, Any] = {"rho": 1.0, "theta": 1.0, "zeta": 0.1, "lam": 0.6, "b": 1e-5}
+LIMITS: dict[str, Any] = {"du_min": -0.02, "du_max": 0.02, "u_min": -10.0, "u_max": 10.0}
 
 
 def reference(n: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -154,7 +155,15 @@ class NaiveMFACC:
         self.dy_prev = dy
         self.du_prev = u - self.u_prev
         self.u_prev = u
-        return u
+        return np.asarray(u)
+
+
+def _step_naive(c: NaiveMFACC, y: np.ndarray, r: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return c.step(y, r)
+
+
+def _step_with_q(c: FFDLMFACC, y: np.ndarray, r: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return np.asarray(c.step(y, r, q=q))
 
 
 def time_loop(
@@ -420,7 +429,7 @@ def main() -> None:
     print("-" * len(header))
     for n in (3, 5):
         naive = NaiveMFACC(n, GAMMA[n])
-        t_naive = time_loop(lambda y, r, q, c=naive: c.step(y, r), n, steps)
+        t_naive = time_loop(partial(_step_naive, naive), n, steps)
         med_naive = float(np.median(t_naive))
         rows: list[tuple[str, str, np.ndarray, list[float]]] = []
         for qp, env, rows_only in [
@@ -436,7 +445,7 @@ def main() -> None:
             c = mfacc(n, qp, env, steps, rows_only=rows_only)
             label = f"{qp} ({c.backend})" if qp == "auto" else qp
             timer = SolveTimer(c) if env else None
-            t = time_loop(lambda y, r, q, c=c: c.step(y, r, q=q), n, steps)
+            t = time_loop(partial(_step_with_q, c), n, steps)
             kind = ("rows only" if rows_only else "default") if env else "no"
             rows.append((label, kind, t, timer.times[steps // 10 :] if timer else []))
         rows.append(("naive eqs. 23-25", "no", t_naive, []))
