@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import math
 import os
 import time
 from collections.abc import Callable
@@ -45,10 +44,13 @@ import numpy as np
 
 from exo_hil.config import load_config
 from exo_hil.control import FFDLMFACC, Envelope
+from exo_hil.control.plants import DelayedDrives
 from exo_hil.control.protocol import InfoValue, Observation
 from exo_hil.runtime.controllers import build_controller
 
 T = 0.001
+#: ψ2 = T/J of the exoskeleton's five joints, for :class:`DelayedDrives`
+EXO_B = (0.003, 0.004, 0.008, 0.012, 0.017)
 C_REF = np.array([np.pi / 24, np.pi / 8, np.pi / 12, np.pi / 12, np.pi / 4])
 P_REF = np.array([6.0, 5.0, 4.0, 3.0, 2.0])
 GAMMA = {3: [255.0, 105.0, 51.0], 5: [255.0, 105.0, 51.0, 3.0, 6.0]}
@@ -282,35 +284,6 @@ def hildreth_vs_piqp(n: int, steps: int, with_position: bool) -> dict[str, float
     }
 
 
-class DelayedDrives:
-    """Five inertias (ψ2 = T/J like the exoskeleton's 0.003..0.017) behind CANopen-style
-    drives: a command acts from the next SYNC on, the drive reports it in 1 mN·m, the
-    velocity is a differenced 17-bit encoder through a 250 Hz first-order filter."""
-
-    B = np.array([0.003, 0.004, 0.008, 0.012, 0.017])
-
-    def __init__(self) -> None:
-        n = self.B.shape[0]
-        self.q = np.zeros(n)
-        self.v = np.zeros(n)
-        self.latched = np.zeros(n)
-        self.p_prev = np.zeros(n)
-        self.v_meas = np.zeros(n)
-        self.alpha = 1.0 - math.exp(-2.0 * math.pi * 250.0 * T)
-
-    def measure(self) -> np.ndarray:
-        quantum = 2.0 * math.pi / 131072
-        p = np.floor(self.q / quantum + 0.5) * quantum
-        self.v_meas = self.v_meas + self.alpha * ((p - self.p_prev) / T - self.v_meas)
-        self.p_prev = p
-        return self.v_meas.copy()
-
-    def command(self, u: np.ndarray) -> None:
-        applied, self.latched = self.latched, np.round(u * 1000.0) / 1000.0
-        self.v = self.v + self.B * (applied - 0.05 * self.v)
-        self.q = self.q + T * self.v
-
-
 def info_via_last(ctrl: FFDLMFACC) -> dict[str, InfoValue]:
     """``info()`` built from ``last`` (the reference the buffer-reading one must equal)."""
     return ctrl.last.as_info(ctrl.name)
@@ -330,7 +303,7 @@ def session_cycles(
     info: Callable[[], dict[str, InfoValue]] = ctrl.info if hot else partial(info_via_last, ctrl)
     n = ctrl.n
     amp, period = C_REF[:n], P_REF[:n]
-    drives = DelayedDrives()
+    drives = DelayedDrives(EXO_B)
     zeros = np.zeros(n)
     t_update = np.empty(steps)
     t_info = np.empty(steps)

@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 from exo_hil.config import load_config
 from exo_hil.control import FFDLMFACC, Envelope, HildrethSolver
 from exo_hil.control.estimator import PPJMEstimator
+from exo_hil.control.plants import DelayedDrives
 from exo_hil.control.protocol import InfoValue, Observation
 from exo_hil.control.qp import QPStatus, hildreth_box_sweeps, hildreth_box_sweeps_list
 from exo_hil.errors import ControlError
@@ -189,32 +190,6 @@ def test_without_delay_the_box_hot_path_matches_to_round_off(
     drive(fast, gen, n, 7, 1500, "none", exact=False)
 
 
-class DelayedDrives:
-    """The default session's plant in miniature: inertias, a command acts from the next
-    SYNC, reported in 1 mN·m; velocity from a 17-bit encoder through a 250 Hz filter."""
-
-    def __init__(self, n: int) -> None:
-        self.b = np.linspace(0.003, 0.017, n)
-        self.q = np.zeros(n)
-        self.v = np.zeros(n)
-        self.latched = np.zeros(n)
-        self.p_prev = np.zeros(n)
-        self.v_meas = np.zeros(n)
-        self.alpha = 1.0 - math.exp(-2.0 * math.pi * 250.0 * T)
-
-    def measure(self) -> np.ndarray:
-        quantum = 2.0 * math.pi / 131072
-        p = np.floor(self.q / quantum + 0.5) * quantum
-        self.v_meas = self.v_meas + self.alpha * ((p - self.p_prev) / T - self.v_meas)
-        self.p_prev = p
-        return self.v_meas.copy()
-
-    def command(self, u: np.ndarray) -> None:
-        applied, self.latched = self.latched, np.round(u * 1000.0) / 1000.0
-        self.v = self.v + self.b * (applied - 0.05 * self.v)
-        self.q = self.q + T * self.v
-
-
 def test_default_session_controller_hot_path_is_bit_identical() -> None:
     cfg = load_config(None)
     fast, gen = build_controller(cfg), build_controller(cfg)
@@ -224,7 +199,7 @@ def test_default_session_controller_hot_path_is_bit_identical() -> None:
     n = fast.n
     amp = np.array(cfg.trajectory.amplitude_rad_s)
     period = np.array(cfg.trajectory.period_s)
-    drives = DelayedDrives(n)
+    drives = DelayedDrives(np.linspace(0.003, 0.017, n))
     zeros = np.zeros(n)
     far = 0
     for s in range(3000):
