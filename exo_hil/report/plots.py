@@ -190,7 +190,7 @@ def fixed_layout(  # type: ignore[no-untyped-def]
     )
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -203,7 +203,7 @@ def new_figure(
     title: str, layout: FigureLayout, rows: int, cols: int = 1, **kw: Any
 ) -> tuple[Any, list[list[Any]]]:
     """A figure of ``rows`` x ``cols`` panels (shared time axis) laid out by ``layout``."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(
         rows, cols, figsize=(layout.width, layout.height), sharex=True, squeeze=False
     )
@@ -266,8 +266,10 @@ def _style(ax: Any, x_bins: int = 6) -> None:
     ax.grid(alpha=0.3)
 
 
-def _finish(fig: Any, path: Path) -> Path:
-    plt = _pyplot()
+def save(fig: Any, path: Path) -> Path:
+    """Write ``fig`` as a PNG to ``path`` (its folder created) and free it."""
+    plt = pyplot()
+    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return path
@@ -341,7 +343,7 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
         _style(ax)
     figure_legend(fig, layout, leg_h, leg_l)
     axes[-1].set_xlabel("time (s)")
-    paths.append(_finish(fig, out_dir / f"{prefix}velocity.png"))
+    paths.append(save(fig, out_dir / f"{prefix}velocity.png"))
     # velocity error; the RMS of each run beside each panel
     layout = figure_layout(labels, n, right=_SIDE_IN + _RIGHT_IN)
     fig, grid = new_figure("Velocity tracking error y_d − y", layout, n)
@@ -356,7 +358,7 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
         _style(ax)
     figure_legend(fig, layout, run_handles, labels)
     axes[-1].set_xlabel("time (s)")
-    paths.append(_finish(fig, out_dir / f"{prefix}velocity_error.png"))
+    paths.append(save(fig, out_dir / f"{prefix}velocity_error.png"))
     # torque, with the amplitude limits
     leg_h = [*run_handles, line("k", ls=":", lw=1.0)]
     layout = figure_layout([*labels, "limits ±U"], n)
@@ -372,7 +374,7 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
         _style(ax)
     figure_legend(fig, layout, leg_h, [*labels, "limits ±U"])
     axes[-1].set_xlabel("time (s)")
-    paths.append(_finish(fig, out_dir / f"{prefix}torque.png"))
+    paths.append(save(fig, out_dir / f"{prefix}torque.png"))
     # torque increment: raw (light) and its sliding RMS (bold): when the rate limit
     # binds every sample, Δu alternates between ±Δu_max and the raw trace is a band
     note = f"light: Δu per sample; bold: its RMS over {RMS_WINDOW_S * 1e3:.0f} ms"
@@ -397,7 +399,7 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
         _style(ax)
     figure_legend(fig, layout, leg_h, leg_l, title=note)
     axes[-1].set_xlabel("time (s)")
-    paths.append(_finish(fig, out_dir / f"{prefix}torque_increment.png"))
+    paths.append(save(fig, out_dir / f"{prefix}torque_increment.png"))
     # PPJM estimates: a row per joint, a column per estimate, a line per run
     psi_keys = sorted({key for s in series for key in s.psi_diag})
     if psi_keys:
@@ -433,4 +435,4 @@ def _psi_figure(
             _style(ax, x_bins=4 if cols > 1 else 6)
         grid[-1][c].set_xlabel("time (s)")
     figure_legend(fig, layout, [line(colour(k), lw=1.4) for k in range(len(series))], labels)
-    return _finish(fig, path)
+    return save(fig, path)

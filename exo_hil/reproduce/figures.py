@@ -20,7 +20,6 @@ import numpy as np
 
 from exo_hil.report.analysis import Analysis
 from exo_hil.report.plots import (
-    PALETTE,
     RMS_WINDOW_S,
     band_alpha,
     colour,
@@ -30,31 +29,25 @@ from exo_hil.report.plots import (
     fixed_layout,
     line,
     new_figure,
+    pyplot,
     rolling_rms,
+    save,
     side_legend,
     window_samples,
 )
 
-_DPI = 110
 _PANEL_H_IN = 1.7
 _SIDE_IN = 1.2  # right margin: the legends of u and Δu, beside their panels
 
 
-def _limits(ax: Any, limit: float, peak: float) -> None:
-    for sign in (1, -1):
-        ax.axhline(sign * limit, color="k", ls=":", lw=1.0)
-    span = max(peak, limit) * 1.15
+def _limits(ax: Any, limits: Sequence[float], peak: float) -> None:
+    """The ± limit lines of every joint (one pair where the joints share a limit)."""
+    for limit in sorted(set(limits)):
+        for sign in (1, -1):
+            ax.axhline(sign * limit, color="k", ls=":", lw=1.0)
+    span = max(peak, *limits) * 1.15
     ax.set_ylim(-span, span)
     ax.grid(alpha=0.3)
-
-
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def relabel(a: Analysis, label: str) -> Analysis:
@@ -71,13 +64,12 @@ def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
     s = a.series
     if s is None or not len(s.t_s):
         return None
-    plt = _pyplot()
     n = len(a.joints)
     labels = ["$y_{d,i}$ desired", "$y_i$ measured (joint $i$ of the panel)"]
     layout = figure_layout(labels, n + 2, panel_h=_PANEL_H_IN, right=_SIDE_IN + 0.2)
     fig, grid = new_figure(title, layout, n + 2, fontsize=11)
     axes = [row[0] for row in grid]
-    letters = "abcdefgh"
+    letters = [chr(ord("a") + k) for k in range(n + 2)]  # (a), (b), ... one per panel
     for i in range(n):
         ax = axes[i]
         ax.plot(*envelope(s.t_s, s.dq_ref[:, i]), "k--", lw=1.2)
@@ -88,30 +80,27 @@ def paper_figure(a: Analysis, title: str, path: Path) -> Path | None:
     du = np.diff(s.u_cmd, axis=0)
     # (d) u per joint with the amplitude limits
     ax = axes[n]
-    limit = a.audit[0].u_limit
     for i in range(n):
         ax.plot(*envelope(s.t_s, s.u_cmd[:, i]), color=colour(i), lw=0.8, label=f"$u_{i + 1}$")
-    _limits(ax, limit, float(np.max(np.abs(s.u_cmd))) if s.u_cmd.size else 0.0)
+    _limits(
+        ax, [j.u_limit for j in a.audit], float(np.max(np.abs(s.u_cmd))) if s.u_cmd.size else 0.0
+    )
     ax.set_ylabel(f"({letters[n]}) u\nN·m", fontsize=8)
     side_legend(ax, title="u; limits ±U")
     # (e) Δu: raw (light) and its RMS over a sliding window (bold): when the QP's box
     # binds every sample, Δu alternates between ±Δu_max and the raw trace is a solid band
     ax = axes[n + 1]
-    limit = a.audit[0].du_limit
     t = s.t_s[1:]
     window = window_samples(s.t_s)
     for i in range(n):
         ax.plot(*envelope(t, du[:, i]), color=colour(i), lw=0.4, alpha=band_alpha(n))
         rms = rolling_rms(du[:, i], window)
         ax.plot(*envelope(t, rms), color=colour(i), lw=1.4, label=f"$Δu_{i + 1}$")
-    _limits(ax, limit, float(np.max(np.abs(du))) if du.size else 0.0)
+    _limits(ax, [j.du_limit for j in a.audit], float(np.max(np.abs(du))) if du.size else 0.0)
     ax.set_ylabel(f"({letters[n + 1]}) Δu\nN·m/sample", fontsize=8)
     side_legend(ax, title=f"light: Δu\nbold: RMS, {RMS_WINDOW_S * 1e3:.0f} ms")
     axes[-1].set_xlabel("time (s)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def rms_figure(
@@ -123,24 +112,24 @@ def rms_figure(
 ) -> Path:
     """Grouped bars: RMS of the velocity error per joint, ours (solid) and the paper's
     (hatched), on a log scale (the runs span several decades)."""
-    plt = _pyplot()
+    plt = pyplot()
     bars = [(f"{name} (ours)", vals, False) for name, vals in ours.items()]
     bars += [(f"{name} (paper)", vals, True) for name, vals in paper.items()]
     n = len(joints)
     width = 0.8 / max(len(bars), 1)
     fig, ax = plt.subplots(figsize=(9, 4.8))
     x = np.arange(n)
-    colours = {name.split(" ")[0]: PALETTE[k % len(PALETTE)] for k, name in enumerate(ours)}
+    colours = {name.split(" ")[0]: colour(k) for k, name in enumerate(ours)}
     for k, (label, vals, hatched) in enumerate(bars):
-        colour = colours.get(label.split(" ")[0], "tab:gray")
+        bar_colour = colours.get(label.split(" ")[0], "tab:gray")
         values = [v if np.isfinite(v) and v > 0 else np.nan for v in vals[:n]]
         ax.bar(
             x + (k - (len(bars) - 1) / 2) * width,
             values,
             width,
             label=label,
-            color="white" if hatched else colour,
-            edgecolor=colour,
+            color="white" if hatched else bar_colour,
+            edgecolor=bar_colour,
             hatch="//" if hatched else None,
         )
     ax.set_xticks(x, list(joints), fontsize=8)
@@ -151,7 +140,4 @@ def rms_figure(
     # below the axes: inside, it would hide the bars of the last joint
     ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.08), frameon=False)
     fixed_layout(fig, top_in=0.4, bottom_in=0.35 + 0.17 * -(-len(bars) // 4))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
-    return path
+    return save(fig, path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,16 @@ JOINTS = ["shoulder_flexion", "shoulder_abduction", "elbow_flexion"]
 
 
 def _analysis(
-    controller: str, path: str, *, samples: int = 3000, seed: int = 0, psi: bool = True
+    controller: str,
+    path: str,
+    *,
+    samples: int = 3000,
+    seed: int = 0,
+    psi: bool = True,
+    joints: tuple[str, ...] = JOINTS,
 ) -> Analysis:
     rng = np.random.default_rng(seed)
-    n = len(JOINTS)
+    n = len(joints)
     t = np.arange(samples) * 1e-3
     dq_ref = np.sin(np.outer(t, np.arange(1, n + 1)))
     dq = dq_ref + 0.02 * rng.standard_normal((samples, n))
@@ -37,7 +44,7 @@ def _analysis(
     )
     series = Series(t, dq, dq, u, dq_ref, dq_ref, u, psi_diag)
     audit = [
-        JointAudit(j, k + 1, 1.0, 0.02, 10.0, 0.02, 0, 0, 1.0, 0.02) for k, j in enumerate(JOINTS)
+        JointAudit(j, k + 1, 1.0, 0.02, 10.0, 0.02, 0, 0, 1.0, 0.02) for k, j in enumerate(joints)
     ]
     rms = np.sqrt(np.mean((dq_ref - dq) ** 2, axis=0)).tolist()
     return Analysis(
@@ -46,7 +53,7 @@ def _analysis(
         truncated=False,
         truncation_reason="",
         controller=controller,
-        joints=list(JOINTS),
+        joints=list(joints),
         samples=samples,
         rms_velocity_error=rms,
         rms_position_error=rms,
@@ -192,3 +199,18 @@ def test_paper_figure_legends_stay_off_the_panels(tmp_path: Path, kept_figures: 
     (fig,) = kept_figures
     _check_legends(fig)
     assert len(fig.axes) == len(JOINTS) + 2
+
+
+def test_paper_figure_of_eight_joints_with_their_own_limits(
+    tmp_path: Path, kept_figures: list[Any]
+) -> None:
+    """The config allows 8 joints: panels (a)..(j), and each joint's limits drawn."""
+    a = _analysis("mfacc", "eight.mcap", joints=tuple(f"j{k}" for k in range(1, 9)))
+    a.audit[7] = dataclasses.replace(a.audit[7], u_limit=5.0, du_limit=0.01)
+    assert figures.paper_figure(a, "eight joints", tmp_path / "eight.png") is not None
+    (fig,) = kept_figures
+    axes = fig.axes
+    assert axes[9].get_ylabel().startswith("(j) Δu")
+    u_lines = {abs(ln.get_ydata()[0]) for ln in axes[8].lines if ln.get_linestyle() == ":"}
+    du_lines = {abs(ln.get_ydata()[0]) for ln in axes[9].lines if ln.get_linestyle() == ":"}
+    assert u_lines == {5.0, 10.0} and du_lines == {0.01, 0.02}
