@@ -351,7 +351,6 @@ def test_other_exohil_variables_stay_allowed() -> None:
         "EXOHIL_CONFORMANCE_CONFIRM",
         "EXOHIL_CONFORMANCE_CONFIG",
         "EXOHIL_CONFORMANCE_CLOCK",
-        "EXOHIL_PARENT_PID",
         "EXOHIL_FUZZ_REPORT",
         "EXOHIL_FAULT_REPORT",
         "EXOHIL_",

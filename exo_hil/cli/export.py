@@ -129,8 +129,8 @@ def write_outputs(targets: list[tuple[str, Path]], frames: list[can.Message], ch
 @click.command(
     "export",
     epilog=(
-        "Exit codes: 0 written; 1 a log that cannot be read or has no valid CAN frame; "
-        "2 usage error (no output, an output that is the input log or cannot be written)."
+        "Exit codes: 0 written; 2 usage error: a log that cannot be read or has no valid "
+        "CAN frame, no output, an output that is the input log or cannot be written."
     ),
 )
 @click.argument("log", type=click.Path(path_type=Path))
@@ -160,7 +160,10 @@ def command(log: Path, candump: Path | None, csv: Path | None, channel: str) -> 
     if not targets:
         raise UsageError("export needs --candump OUT.log or --csv OUT.csv")
     _check_outputs(log, targets)
-    session = read_log(log)
+    try:
+        session = read_log(log)
+    except LogFileError as err:  # a path that is not a readable log: bad input, as in report
+        raise UsageError(str(err)) from err
     frames, skipped = valid_frames(session)
     if not frames:
         records = len(session.raw("/can"))
@@ -169,7 +172,7 @@ def command(log: Path, candump: Path | None, csv: Path | None, channel: str) -> 
             if records
             else "no CAN frames"
         )
-        raise LogFileError(f"{log}: {found} (expected an exo-hil session log with a /can channel)")
+        raise UsageError(f"{log}: {found} (expected an exo-hil session log with a /can channel)")
     messages = [msg for _, msg in frames]
     write_outputs(targets, messages, channel)
     for _, target in targets:

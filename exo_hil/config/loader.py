@@ -227,15 +227,9 @@ def _is_table(hint: Any) -> bool:
     return isinstance(hint, type) and dataclasses.is_dataclass(hint)
 
 
-def merge_overrides(
-    data: dict[str, Any], overrides: Mapping[str, Any], label: str
-) -> dict[str, Any]:
-    """Return a copy of nested ``data`` (from ``label``) with dotted-key ``overrides`` applied."""
-    return _merge(data, overrides, _Sources(label))
-
-
 def _merge(data: dict[str, Any], overrides: Mapping[str, Any], src: _Sources) -> dict[str, Any]:
-    """:func:`merge_overrides`, recording in ``src`` where each override came from."""
+    """A copy of nested ``data`` with the dotted-key ``overrides`` applied, recording in
+    ``src`` where each override came from."""
     origins: Mapping[str, str] = getattr(overrides, "origins", {})
     merged: dict[str, Any] = _deep_copy(data)
     for dotted, value in overrides.items():

@@ -12,6 +12,7 @@ import can
 
 from exo_hil.can.codec import Codec
 from exo_hil.can.e2e import e2e_crc
+from exo_hil.can.lint import FD_PAYLOAD_SIZES
 
 __all__ = [
     "FD_SIZES",
@@ -24,7 +25,7 @@ __all__ = [
 ]
 
 #: Valid CAN FD payload sizes.
-FD_SIZES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+FD_SIZES = tuple(sorted(FD_PAYLOAD_SIZES))  #: the CAN FD payload lengths, ascending
 
 
 def _crc_bytes(codec: Codec) -> int:

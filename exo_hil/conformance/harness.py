@@ -96,10 +96,6 @@ class LimitMonitor:
                     self.violations.append(Violation(cycle, node, "slew", du, steps * step))
             self._last[node] = (cycle, u)
 
-    def forget(self) -> None:
-        """Start the slew audit afresh (after a pause in the SYNCs)."""
-        self._last.clear()
-
 
 class _Tap(can.Listener):
     """Sees every frame the master sends or receives; keeps heartbeats and emergencies."""
@@ -318,19 +314,6 @@ class Harness:
         resp = self._exchange(node, param, True, value, timeout_s)
         return resp is not None and resp.status is ParamStatus.OK
 
-    def param_answered(self, node: int, param: Param, timeout_s: float) -> bool:
-        """True if ``node`` answers ``param`` within ``timeout_s`` (response already keyed)."""
-        m = self.master
-        deadline = time.monotonic() + timeout_s
-        while (node, param) not in m.param_responses and time.monotonic() < deadline:
-            if self.service is not None:
-                self.service()
-                m.poll(0.0)
-            else:
-                m.poll(0.002)
-        return (node, param) in m.param_responses
-
-    # ---------------------------------------------------------------- recovery
     def recover(self, max_cycles: int = 300) -> list[int]:
         """Bring every drive to DISABLED at zero torque (resetting faults); nodes that won't."""
         zero_for = 0

@@ -65,13 +65,6 @@ class ActuatorLimits:
         return cls(**vals)
 
 
-def increment_box(limits: ActuatorLimits, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Return (u_LB, u_UB) of eq. (15), shape (n,) each; may be empty (u_LB > u_UB)."""
-    lb = np.maximum(limits.du_min, limits.u_min - u_prev)
-    ub = np.minimum(limits.du_max, limits.u_max - u_prev)
-    return lb, ub
-
-
 def project_command(limits: ActuatorLimits, u_prev: FloatArray, u_cmd: FloatArray) -> FloatArray:
     """Project a torque command into the hard actuator box, spec §4.
 

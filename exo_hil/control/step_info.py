@@ -101,8 +101,3 @@ class StepInfo:
             "envelope_row_violation": self.envelope_row_violation,
             "envelope_excess": self.envelope_excess,
         }
-
-    @property
-    def qp_violation(self) -> float:
-        """Max violation before projection over box and envelope rows."""
-        return max(self.box_violation, self.envelope_row_violation)

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_hil.can.codec import Codec
+from exo_hil.can.lint import FD_PAYLOAD_SIZES
 from exo_hil.can.messages import DriveStatus, Message, TorqueCommand
 from exo_hil.errors import FrameError
 from exo_hil.report.logfile import SessionLog
@@ -40,9 +41,6 @@ _CAN_RECORD = re.compile(
 #: (time ns, id, extended, fd, brs, error, rx, payload) of one ``/can`` record
 CanFields = tuple[int, int, bool, bool, bool, bool, bool, bytes]
 
-#: payload lengths a CAN FD frame can have (ISO 11898-1); a classic frame has 0-8
-FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
-
 
 def frame_problem(fields: CanFields) -> str | None:
     """Why a ``/can`` record is not a CAN frame at all, or None when it is one: an id
@@ -55,7 +53,7 @@ def frame_problem(fields: CanFields) -> str | None:
     if not 0 <= ident < 1 << bits:
         return f"id {ident} is not a {bits}-bit CAN id"
     n = len(payload)
-    if fd and n not in FD_LENGTHS:
+    if fd and n not in FD_PAYLOAD_SIZES:
         return f"a CAN FD payload of {n} bytes (expected 0-8, 12, 16, 20, 24, 32, 48 or 64)"
     if not fd and n > 8:
         return f"a classic CAN payload of {n} bytes (expected at most 8)"
@@ -259,7 +257,7 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
     valid = (
         (ids >= 0)
         & (ids < np.where(is_ext, 1 << 29, 1 << 11))
-        & np.where(is_fd, np.isin(lengths, sorted(FD_LENGTHS)), lengths <= 8)
+        & np.where(is_fd, np.isin(lengths, sorted(FD_PAYLOAD_SIZES)), lengths <= 8)
     )
     plain = valid & ~(is_ext | np.array(err, dtype=bool))
     decoders = {}
@@ -305,7 +303,6 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
 
 
 __all__ = [
-    "FD_LENGTHS",
     "CanFields",
     "FrameAudit",
     "can_fields",

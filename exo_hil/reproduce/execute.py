@@ -23,7 +23,7 @@ from exo_hil.report.analysis import Analysis, analyze, gc_paused
 from exo_hil.report.logfile import read_log
 from exo_hil.reproduce.metrics import SetpointAudit, setpoint_audit
 from exo_hil.reproduce.plan import RunSpec
-from exo_hil.runtime.session import SessionResult
+from exo_hil.runtime.session import SessionInterrupted, SessionResult
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ def _reusable(spec: RunSpec, path: Path, result_path: Path) -> SessionResult | s
         result = SessionResult(**stored["result"])
     except (OSError, ValueError, TypeError, KeyError) as err:
         return f"its result file is unreadable ({err})"
-    if result.exit_code == 130:
+    if result.exit_code == SessionInterrupted.exit_code:
         return "its session was interrupted"
     return result
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import json
 import logging
 import multiprocessing
 import os
@@ -22,6 +21,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from exo_hil.output import strict_json, write_whole
 from exo_hil.report.analysis import gc_paused
 from exo_hil.reproduce import figures
 from exo_hil.reproduce.execute import RunOutcome, run_one
@@ -247,6 +247,7 @@ def reproduce(
     )
     figs = [str(p.relative_to(out_dir)) for p in fig_paths]
     report = build_report(outcomes, wall_s=time.perf_counter() - start, jobs=jobs, figures=figs)
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
-    (out_dir / "report.md").write_text(render_markdown(report), encoding="utf-8")
+    # written whole (a temporary file renamed), as standard JSON (no value: null)
+    write_whole(out_dir / "report.json", strict_json(report).encode(), "report")
+    write_whole(out_dir / "report.md", render_markdown(report).encode(), "report")
     return report

@@ -386,11 +386,6 @@ class SessionRecorder(can.Listener):
         """python-can Listener hook: same as :meth:`close`."""
         self.close()
 
-    @property
-    def write_error(self) -> OSError | None:
-        """The error that stopped the log being written (None while it is fine)."""
-        return self._file.error
-
     def close(self) -> None:
         """Finish the file (summary, footer). Safe to call twice.
 

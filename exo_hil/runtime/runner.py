@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import signal
 import subprocess
 import sys
@@ -27,7 +26,7 @@ from exo_hil.can.errors import EncodeError
 from exo_hil.can.lint import require_clean
 from exo_hil.config import config_to_dict, dump_toml
 from exo_hil.config.schema import Config
-from exo_hil.errors import ConfigRangeError, ExoHilError, SessionError
+from exo_hil.errors import ConfigError, ConfigRangeError, ExoHilError, SessionError
 from exo_hil.runtime.clock import make_clock
 from exo_hil.runtime.controllers import build_controller
 from exo_hil.runtime.master import DriveMaster
@@ -71,6 +70,11 @@ def _signals_to(session_interrupt: Callable[[], None]) -> Iterator[None]:
             signal.signal(sig, previous)
 
 
+def _firmware_log(opts: RunOptions, tmpdir: Path) -> Path:
+    """Where the virtual exoskeleton's output goes (a temporary file by default)."""
+    return opts.firmware_log or tmpdir / "firmware.log"
+
+
 def _spawn_firmware(cfg: Config, opts: RunOptions, tmpdir: Path) -> subprocess.Popen[bytes]:
     """Start ``exo-hil firmware`` on the session's bus as a process of its own."""
     config_path = tmpdir / "firmware.toml"
@@ -92,7 +96,7 @@ def _spawn_firmware(cfg: Config, opts: RunOptions, tmpdir: Path) -> subprocess.P
         str(cfg.session.seed),
         *opts.firmware_args,
     ]
-    out_path = opts.firmware_log or tmpdir / "firmware.log"
+    out_path = _firmware_log(opts, tmpdir)
     out = open(out_path, "wb")  # noqa: SIM115 - handed to the child
     log.info("starting the virtual exoskeleton: %s", " ".join(cmd))
     try:
@@ -102,7 +106,6 @@ def _spawn_firmware(cfg: Config, opts: RunOptions, tmpdir: Path) -> subprocess.P
             stdout=out,
             stderr=subprocess.STDOUT,
             start_new_session=True,
-            env={**os.environ, "EXOHIL_PARENT_PID": str(os.getpid())},
         )
     finally:
         out.close()
@@ -236,15 +239,15 @@ def run_session(
             recorder.use_clock(session.now_ns)
         with _signals_to(session.interrupt):
             result = session.run()
-        died = _peer_died(peer, opts.firmware_log or tmpdir / "firmware.log") if peer else None
+        died = _peer_died(peer, _firmware_log(opts, tmpdir)) if peer else None
         if died is not None and result.run_cycles == 0:
             # the drives "did not answer" because their process never came up: say why
             code, why = died
             result.reason = (
                 f"the virtual exoskeleton (exo-hil firmware) exited with code {code}: {why}"
             )
-            if code == 2:  # its configuration was refused: so is this session's
-                result.exit_code = 2
+            if code == ConfigError.exit_code:  # its config was refused: so is this session's
+                result.exit_code = code
         result.log_path = str(opts.log_path) if opts.log_path is not None else None
         result.bus_load = load.total
         recorder.event(

@@ -230,7 +230,9 @@ class Session:
         self._psi_diagonal = cfg.log.psi == "diagonal"
         self._drive_states_json = self._states_json()
         self._interrupted = False
-        self._log_error: LogFileError | None = None
+        #: a failure found outside the loop's own calls (the log, written from an
+        #: event), raised at the next cycle so that it ends in a safe stop
+        self._stop_reason: ExoHilError | None = None
         self._sync_pending = False
 
     # ------------------------------------------------------------------ helpers
@@ -246,9 +248,8 @@ class Session:
         try:
             self.recorder.event(self.now_ns(), level, message)
         except LogFileError as err:
-            if self._log_error is None:
-                self._log_error = err
-                self._interrupted = True
+            if self._stop_reason is None:
+                self._stop_reason = err
         self.result.events.append(message)
         if echo:
             getattr(log, "warning" if level in ("warning", "error", "fatal") else "info")(message)
@@ -455,8 +456,10 @@ class Session:
         """Run ``cycles`` cycles along ``refs``."""
         period = self.period_s
         for k in range(cycles):
+            if self._stop_reason is not None:
+                raise self._stop_reason
             if self._interrupted:
-                raise self._log_error or SessionInterrupted("interrupted: safe stop")
+                raise SessionInterrupted("interrupted: safe stop")
             t = k * period
             t_cycle = time.perf_counter()
             ref, dq_next = refs.at(k)
@@ -605,22 +608,15 @@ class Session:
 
     def _read_drive_counters(self) -> None:
         """Read back every drive's clamp and reject counters (when it still answers)."""
-        clamp_param: Param | None = getattr(Param, "CLAMP_COUNT", None)
-        reject_param: Param | None = getattr(Param, "REJECT_COUNT", None)
-        if clamp_param is None or reject_param is None or self.result.run_cycles == 0:
+        if self.result.run_cycles == 0:
             return
+        timeout = self.cfg.session.param_timeout_s
         clamps: list[int] = []
         rejects: list[int] = []
         try:
             for node in self.cfg.robot.node_ids:
-                clamps.append(
-                    int(self.master.read_param(node, clamp_param, self.cfg.session.param_timeout_s))
-                )
-                rejects.append(
-                    int(
-                        self.master.read_param(node, reject_param, self.cfg.session.param_timeout_s)
-                    )
-                )
+                clamps.append(int(self.master.read_param(node, Param.CLAMP_COUNT, timeout)))
+                rejects.append(int(self.master.read_param(node, Param.REJECT_COUNT, timeout)))
         except ExoHilError as err:
             self.event("warning", f"drive counters not read back: {err}")
             return

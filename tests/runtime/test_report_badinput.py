@@ -219,7 +219,7 @@ def test_export_of_an_mcap_without_can_frames_is_an_error(tmp_path: Path) -> Non
     for log, found in ((other, "no CAN frames"), (nonframes, "none of its 2 /can records")):
         out = tmp_path / "out.log"
         result = _invoke("export", log, "--candump", out)
-        assert result.exit_code == 1
+        assert result.exit_code == 2  # not a session log with frames: bad input
         line = _error_line(result)
         assert found in line and "expected an exo-hil session log with a /can channel" in line
         assert not out.exists()
