@@ -219,7 +219,7 @@ def test_bad_cli_option_names_the_option_not_the_file() -> None:
     )
 
 
-def test_overrides_from_finds_the_option_of_each_value() -> None:
+def test_overrides_from_names_the_option_of_each_key() -> None:
     import click
     from click.testing import CliRunner
 

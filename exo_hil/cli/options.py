@@ -25,51 +25,37 @@ def config_option(func: F) -> F:
     return decorator(func)
 
 
+#: the command-line option that sets each config key, in every command that has it
+OPTION_OF_KEY = {
+    "bus.channel": "--bus",
+    "bus.interface": "--interface",
+    "controller.name": "--controller",
+    "controller.qp": "--qp",
+    "timing.clock": "--clock",
+    "timing.duration_s": "--duration",
+    "session.sim": "--sim",
+    "session.seed": "--seed",
+}
+
+
 def overrides_from(**values: Any) -> Overrides:
     """Dotted-key config overrides from options that were given (not None).
 
-    ``timing__duration_s=duration`` becomes the override ``timing.duration_s``. Its
-    origin, which error messages name, is the option of the running command that
-    holds that value (``--duration``), when there is one.
+    ``timing__duration_s=duration`` becomes the override ``timing.duration_s``. Inside a
+    command that has the key's option (:data:`OPTION_OF_KEY`: ``--duration``), errors
+    name that option as the value's origin.
     """
     ctx = click.get_current_context(silent=True)
+    flags = (
+        {opt for p in ctx.command.params if isinstance(p, click.Option) for opt in p.opts}
+        if ctx is not None
+        else set()
+    )
     out = Overrides()
-    for key, value in values.items():
-        if value is not None:
-            out.set(key.replace("__", "."), value, origin=_option_of(ctx, key, value))
+    for name, value in values.items():
+        if value is None:
+            continue
+        key = name.replace("__", ".")
+        flag = OPTION_OF_KEY.get(key)
+        out.set(key, value, origin=flag if flag in flags else None)
     return out
-
-
-def _option_of(ctx: click.Context | None, key: str, value: Any) -> str | None:
-    """The flag (``--duration``) of the option of ``ctx`` whose value is ``value``.
-
-    The option holding this very object wins; among several (or none), the one named
-    like the key (``duration`` for ``timing__duration_s``, ``controller`` for
-    ``controller__name``). None when no option of the command matches.
-    """
-    if ctx is None:
-        return None
-    options = [
-        p
-        for p in ctx.command.params
-        if isinstance(p, click.Option) and p.name is not None and p.name in ctx.params
-    ]
-    same = [p for p in options if ctx.params[p.name or ""] is value]
-    if len(same) != 1:
-        section, field = key.split("__")[0], key.split("__")[-1]
-        names = [field, field.rsplit("_", 1)[0], section]  # best first
-        candidates = [p for p in options if _equal(ctx.params[p.name or ""], value)] or options
-        same = sorted(
-            (p for p in candidates if p.name in names), key=lambda p: names.index(p.name or "")
-        )
-    if not same:
-        return None
-    flags = same[0].opts
-    return next((f for f in flags if f.startswith("--")), flags[0])
-
-
-def _equal(a: Any, b: Any) -> bool:
-    try:
-        return bool(a == b) and type(a) is type(b)
-    except Exception:
-        return False
