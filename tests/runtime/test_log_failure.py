@@ -95,3 +95,18 @@ def test_the_summary_may_not_overwrite_the_log(tmp_path: Path) -> None:
         "--summary-json", str(tmp_path), cwd=tmp_path,
     )  # fmt: skip
     assert bad.returncode == 2 and "is a directory" in bad.stderr
+
+
+def test_a_file_written_whole_has_the_mode_of_any_new_file(tmp_path: Path) -> None:
+    import os
+    import stat
+
+    from exo_hil.output import write_whole
+
+    umask = os.umask(0)
+    os.umask(umask)
+    out = tmp_path / "sub" / "summary.json"
+    write_whole(out, b"{}", "--summary-json")
+    assert out.read_bytes() == b"{}"
+    assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask
+    assert [p.name for p in out.parent.iterdir()] == ["summary.json"]  # no temporary left

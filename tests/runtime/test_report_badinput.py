@@ -126,7 +126,7 @@ def test_export_refuses_one_file_for_both_outputs(tmp_path: Path, good: Path) ->
     same = tmp_path / "same.log"
     result = _invoke("export", good, "--candump", same, "--csv", tmp_path / "x" / ".." / "same.log")
     assert result.exit_code == 2
-    assert "same file" in _error_line(result)
+    assert "is the --csv file" in _error_line(result)
     assert not same.exists()
 
 
