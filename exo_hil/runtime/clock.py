@@ -36,7 +36,7 @@ class Clock(Protocol):
     period_s: float
     stats: TimingStats
 
-    def start(self) -> None: ...
+    def start(self, first_cycle: int = 0) -> None: ...
 
     def wait_cycle(self, k: int) -> float:
         """Block until cycle ``k`` may start; return its lateness in seconds."""
@@ -50,7 +50,7 @@ class LockstepClock:
         self.period_s = period_s
         self.stats = TimingStats()
 
-    def start(self) -> None:
+    def start(self, first_cycle: int = 0) -> None:
         """Nothing to align to."""
 
     def wait_cycle(self, k: int) -> float:
@@ -70,9 +70,9 @@ class RealtimeClock:
         self._t0 = 0.0
         self._skipped = 0
 
-    def start(self) -> None:
-        """Cycle 0 starts now."""
-        self._t0 = time.perf_counter()
+    def start(self, first_cycle: int = 0) -> None:
+        """Cycle ``first_cycle`` starts now (the cycles before it are history)."""
+        self._t0 = time.perf_counter() - first_cycle * self.period_s
         self._skipped = 0
 
     def wait_cycle(self, k: int) -> float:

@@ -584,7 +584,10 @@ class Session:
         try:
             self._startup()
             self._move_to_start()
-            self.clock.start()
+            # the trajectory's first cycle starts now: the cycle count goes on from the
+            # start-up and the move (a restart at cycle 0 would stall the drives for as
+            # many periods as those took: their watchdog trips)
+            self.clock.start(self.cycle)
             self._run_trajectory(*therapy)
             self._ramp_down()
             self.event("info", "session completed")
