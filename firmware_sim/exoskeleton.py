@@ -78,6 +78,9 @@ REJECT_REASONS: tuple[tuple[type[Exception], str], ...] = (
     (UnknownFrameError, "unknown_id"),
 )
 _MAX_CATCH_UP = 50  # realtime: periods of physics run at once before skipping ahead
+#: in realtime, the frames handled in a row before the physics periods that fell due
+#: are run (a flood of frames would otherwise delay them, and the drives' watchdog)
+_TICK_EVERY_FRAMES = 32
 _SYNC_LOSS_PERIODS = 1.5  # realtime: the physics runs on alone this long after a SYNC
 
 
@@ -436,12 +439,16 @@ class VirtualExoskeleton:
             self._run_due_ticks()
             timeout_s = min(timeout_s, max(0.0, self._next_free_wall - self._now_wall()))
         handled = 0
+        realtime = self.clock == "realtime"
         frame = bus.recv(timeout_s)
         while frame is not None:
             self._handle(frame)
             handled += 1
             if self._tx:
                 self._flush()
+            if realtime and not handled % _TICK_EVERY_FRAMES:
+                # a babbling node must not hold the physics, and with it the watchdog
+                self._run_due_ticks()
             frame = bus.recv(0.0)
         if self.clock == "realtime":
             self._run_due_ticks()

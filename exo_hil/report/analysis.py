@@ -191,6 +191,15 @@ def log_codec(log: SessionLog, cfg: Config) -> Codec:
     return codec
 
 
+def _periods_between(t_ns: NDArray[np.int64], period_s: float) -> FloatArray | float:
+    """How many control periods separate consecutive samples (at least one each): the
+    rate steps a drive may take between two of its statuses."""
+    if len(t_ns) < 2:
+        return 1.0
+    gaps = np.diff(t_ns) * 1e-9 / period_s
+    return np.maximum(1.0, np.ceil(gaps - 0.25))  # 1.1 periods apart: still one step
+
+
 def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
     """Analyse one session log."""
     cfg = log_config(log)
@@ -208,6 +217,10 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         du_lim = (
             max(abs(cfg.limits.rate_min_nm_s[i]), cfg.limits.rate_max_nm_s[i]) * cfg.timing.period_s
         )
+        # the drives apply one step per period: two statuses n periods apart (a stalled
+        # master, lost frames) may differ by n steps -- the step between consecutive
+        # commands is still one, as the master sends one command per cycle
+        periods = _periods_between(frames.applied_t_ns[i], cfg.timing.period_s)
         audit.append(
             JointAudit(
                 joint=cfg.robot.joints[i],
@@ -221,7 +234,8 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
                 max_abs_applied=float(np.max(np.abs(a))) if len(a) else 0.0,
                 max_abs_applied_du=float(np.max(np.abs(da))),
                 violations_applied=int(
-                    np.sum(np.abs(a) > u_lim + AUDIT_TOL) + np.sum(np.abs(da) > du_lim + AUDIT_TOL)
+                    np.sum(np.abs(a) > u_lim + AUDIT_TOL)
+                    + np.sum(np.abs(da) > du_lim * periods + AUDIT_TOL)
                 ),
             )
         )

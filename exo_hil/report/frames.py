@@ -172,6 +172,7 @@ class FrameAudit:
     commanded: list[FloatArray]  #: torque of every command slot of the node
     control: list[NDArray[np.int64]]  #: the slot's control word (a ControlWord value)
     applied: list[FloatArray]  #: torque the node's statuses report
+    applied_t_ns: list[NDArray[np.int64]]  #: log time of each of those statuses
     #: records that are not CAN frames (:func:`frame_problem`), among ``undecodable``
     invalid: int = 0
 
@@ -194,10 +195,12 @@ def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> Fr
     commanded: list[list[float]] = [[] for _ in nodes]
     control: list[list[int]] = [[] for _ in nodes]
     applied: list[list[float]] = [[] for _ in nodes]
+    applied_t: list[list[int]] = [[] for _ in nodes]
     frames = decoded_frames(log, codec)
-    invalid = sum(1 for f in can_fields(log) if frame_problem(f) is not None)
+    fields = can_fields(log)
+    invalid = sum(1 for f in fields if frame_problem(f) is not None)
     undecodable = n_cmd = n_status = 0
-    for direction, msg in frames:
+    for (t_ns, *_), (direction, msg) in zip(fields, frames, strict=True):
         if msg is None:
             undecodable += 1
         elif direction == "tx" and isinstance(msg, TorqueCommand):
@@ -209,6 +212,7 @@ def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> Fr
         elif direction == "rx" and isinstance(msg, DriveStatus) and msg.node in index:
             n_status += 1
             applied[index[msg.node]].append(msg.torque_nm)
+            applied_t[index[msg.node]].append(t_ns)
     return FrameAudit(
         frames=len(frames),
         undecodable=undecodable,
@@ -217,6 +221,7 @@ def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> Fr
         commanded=[np.array(c, dtype=float) for c in commanded],
         control=[np.array(c, dtype=np.int64) for c in control],
         applied=[np.array(a, dtype=float) for a in applied],
+        applied_t_ns=[np.array(t, dtype=np.int64) for t in applied_t],
         invalid=invalid,
     )
 
@@ -244,7 +249,8 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
     total = len(fields)
     if total == 0:
         return _frame_by_frame_audit(log, codec, nodes)
-    _, ident, ext, fd, _, err, rx, payloads = zip(*fields, strict=True)
+    times, ident, ext, fd, _, err, rx, payloads = zip(*fields, strict=True)
+    t_ns = np.array(times, dtype=np.int64)
     try:
         ids = np.array(ident, dtype=np.int64)
     except OverflowError:  # an id beyond 64 bits: not a CAN id, -1 stands for it
@@ -288,7 +294,8 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
         elif spec.kind == "DriveStatus" and spec.node in index:
             got = is_rx[ok_rows]
             n_status += int(np.count_nonzero(got))
-            status.add(index[spec.node], ok_rows[got], cols.values["Torque"][got])
+            rows_got = ok_rows[got]
+            status.add(index[spec.node], rows_got, cols.values["Torque"][got], t_ns[rows_got])
     n = len(nodes)
     return FrameAudit(
         frames=total,
@@ -298,6 +305,7 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
         commanded=[cmd.join(i, 0, np.float64) for i in range(n)],
         control=[cmd.join(i, 1, np.int64) for i in range(n)],
         applied=[status.join(i, 0, np.float64) for i in range(n)],
+        applied_t_ns=[status.join(i, 1, np.int64) for i in range(n)],
         invalid=int(np.count_nonzero(~valid)),
     )
 

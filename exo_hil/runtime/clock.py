@@ -42,6 +42,10 @@ class Clock(Protocol):
         """Block until cycle ``k`` may start; return its lateness in seconds."""
         ...
 
+    def slot(self, k: int) -> int:
+        """The period in which cycle ``k`` runs (``k`` plus the periods lost to overruns)."""
+        ...
+
 
 class LockstepClock:
     """Cycles start as soon as the previous one is done (deterministic sessions)."""
@@ -57,6 +61,10 @@ class LockstepClock:
         """Return at once: lockstep time is the cycle count."""
         return 0.0
 
+    def slot(self, k: int) -> int:
+        """Cycle ``k`` is period ``k``: none is ever lost."""
+        return k
+
 
 class RealtimeClock:
     """Cycles paced by the wall clock at ``period_s``."""
@@ -71,9 +79,11 @@ class RealtimeClock:
         self._skipped = 0
 
     def start(self, first_cycle: int = 0) -> None:
-        """Cycle ``first_cycle`` starts now (the cycles before it are history)."""
-        self._t0 = time.perf_counter() - first_cycle * self.period_s
-        self._skipped = 0
+        """Cycle ``first_cycle`` starts now (the cycles before it, and the periods they
+        lost, are history: :meth:`slot` goes on from them)."""
+        if first_cycle == 0:
+            self._skipped = 0
+        self._t0 = time.perf_counter() - (first_cycle + self._skipped) * self.period_s
 
     def wait_cycle(self, k: int) -> float:
         """Sleep/spin until cycle ``k``'s slot; count an overrun when it is already past."""
@@ -95,6 +105,11 @@ class RealtimeClock:
         late = now - target
         self.stats.jitter_s.append(late)
         return late
+
+    def slot(self, k: int) -> int:
+        """The wall-clock period of cycle ``k``: after an overrun the lost periods count,
+        so the log's time shows a stall of the master as the gap it was."""
+        return k + self._skipped
 
 
 def make_clock(kind: str, period_s: float) -> LockstepClock | RealtimeClock:

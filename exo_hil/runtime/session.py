@@ -101,6 +101,9 @@ class Recorder(Protocol):
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None: ...
 
 
+#: the drives' STOP_MODE parameter for each ``drives.stop_mode``
+STOP_MODES = {"sto": 0, "ss1": 1}
+
 #: parameters read back from every drive before the session starts
 READBACK = (
     Param.TORQUE_LIMIT_NM,
@@ -237,8 +240,9 @@ class Session:
 
     # ------------------------------------------------------------------ helpers
     def now_ns(self) -> int:
-        """Log time: the session start plus the simulated time of the current cycle."""
-        return self._t0_ns + round(self.cycle * self.period_s * 1e9)
+        """Log time: the session start plus the time of the current cycle's period (in
+        realtime the periods lost to overruns count too)."""
+        return self._t0_ns + round(self.clock.slot(self.cycle) * self.period_s * 1e9)
 
     def event(self, level: str, message: str, *, echo: bool = True) -> None:
         """Record an event in the log, the result and (``echo``) the Python log.
@@ -348,16 +352,35 @@ class Session:
             joint = cfg.robot.joints[i]
             limit = max(abs(cfg.limits.torque_min_nm[i]), cfg.limits.torque_max_nm[i])
             rate = max(abs(cfg.limits.rate_min_nm_s[i]), cfg.limits.rate_max_nm_s[i])
+            drv = cfg.drives
+            # (what, read back, most the config allows, unit): a drive set looser than
+            # its configuration (a longer watchdog, a wider window, a higher speed
+            # limit, a slower heartbeat) would hide a failure the session relies on
             checks = (
                 ("torque limit", values["TORQUE_LIMIT_NM"], limit, "N·m"),
                 ("rate limit", values["RATE_LIMIT_NM_S"], rate, "N·m/s"),
-            )
+                ("watchdog timeout", values["WATCHDOG_TIMEOUT_S"], drv.watchdog_timeout_s, "s"),
+                ("over-speed limit", values["VELOCITY_LIMIT_RAD_S"], drv.velocity_limit_rad_s[i],
+                 "rad/s"),
+                ("heartbeat period", values["HEARTBEAT_PERIOD_S"], drv.heartbeat_period_s, "s"),
+                ("position window's upper end", values["POSITION_MAX_RAD"],
+                 drv.position_max_rad[i], "rad"),
+                ("position window's lower end", -values["POSITION_MIN_RAD"],
+                 -drv.position_min_rad[i], "rad (negated)"),
+            )  # fmt: skip
             for what, got, allowed, unit in checks:
-                if got > allowed * (1 + _F32_TOL):
+                if got > allowed + abs(allowed) * _F32_TOL:
                     raise DriveSettingsError(
                         f"drive {node} ({joint}) {what} is {got:g} {unit}, looser than the "
-                        f"configured safety limit {allowed:g} {unit}: refusing to start"
+                        f"configured {allowed:g} {unit}: refusing to start"
                     )
+            want_mode = STOP_MODES[drv.stop_mode]
+            if int(values["STOP_MODE"]) != want_mode:
+                got_mode = next((k for k, v in STOP_MODES.items() if v == values["STOP_MODE"]), "?")
+                raise DriveSettingsError(
+                    f"drive {node} ({joint}) stops by {got_mode.upper()}, the config by "
+                    f"{drv.stop_mode.upper()} (drives.stop_mode): refusing to start"
+                )
             if values["DEFECTS"] != 0:
                 raise DriveSettingsError(
                     f"drive {node} ({joint}) reports defect-injection mask "
@@ -558,7 +581,7 @@ class Session:
                 ) and not np.any(self._last_applied):
                     confirmed = True
                     break
-        except ExoHilError as err:
+        except Exception as err:  # a bus error too: the e-stop below is still tried
             self.event("error", f"drives did not confirm the quick stop: {err}")
         if not confirmed:
             try:
@@ -602,6 +625,9 @@ class Session:
                     f"internal error in the {self.phase} phase: {type(err).__name__}: {err}"
                 )
             )
+        except BaseException as err:  # SystemExit, a cancellation: stop the drives, then go
+            self._fail(SessionError(f"{type(err).__name__} in the {self.phase} phase"))
+            raise
         finally:
             gc.unfreeze()
             self.result.wall_s = time.perf_counter() - start

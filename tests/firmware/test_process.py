@@ -290,3 +290,42 @@ def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapse
     finally:
         mbus.shutdown()
         ebus.shutdown()
+
+
+def test_a_flood_of_frames_does_not_hold_the_realtime_physics(codec: Codec) -> None:
+    """A babbling node: while the drives work through a burst of foreign frames, their
+    periods (and with them the command watchdog) still run on the wall clock."""
+    ch = "fw-flood"
+    mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+    ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+    flooder = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
+    clock = FakeClock()
+    try:
+        master = Master(mbus, codec, NODES)
+        exo = VirtualExoskeleton(ebus, codec, make_config(), clock="realtime", time_source=clock)
+        try:
+            master.command(CW.READY)
+            master.command(CW.ENABLE, ARM)
+            master.sync()
+            exo.poll(0.0)
+            start = exo.ticks
+            for _ in range(2000):
+                flooder.send(can.Message(arbitration_id=0x7F0, is_extended_id=False, data=bytes(8)))
+            seen: list[int] = []
+            handle = exo._handle
+
+            def timed_handle(frame: can.Message) -> None:
+                clock.t += 20e-6  # each foreign frame costs the drives 20 µs: 40 ms in all
+                seen.append(exo.ticks)
+                handle(frame)
+
+            exo._handle = timed_handle  # type: ignore[method-assign]
+            exo.poll(0.0)
+            # the periods ran during the burst, not only after it; the watchdog met it
+            assert max(seen[:1900]) - start >= 30
+            assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
+        finally:
+            exo.close()
+    finally:
+        for bus in (mbus, ebus, flooder):
+            bus.shutdown()

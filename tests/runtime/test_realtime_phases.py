@@ -42,3 +42,15 @@ def test_realtime_session_with_a_start_move_meets_no_watchdog(vbus_dir: Path) ->
     result = run_session(cfg, RunOptions(log_path=None, sim="process"))
     assert result.exit_code == 0, result.reason
     assert result.run_cycles == 500
+
+
+def test_the_periods_a_stall_loses_show_in_the_log_time() -> None:
+    clock = RealtimeClock(0.001)
+    clock.start()
+    clock.wait_cycle(0)
+    time.sleep(0.0105)  # the master stalls ~10 periods
+    clock.wait_cycle(1)
+    assert clock.stats.overruns == 1
+    assert 10 <= clock.slot(1) <= 12  # cycle 1 runs in the period the wall clock is in
+    clock.start(2)  # a new phase: the slot count goes on, it does not go back
+    assert clock.slot(2) == clock.slot(1) + 1

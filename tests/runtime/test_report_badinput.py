@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -43,15 +44,20 @@ def _session_log(
     controller: str | None = "mfacc",
     extra_can: tuple[str, ...] = (),
     step_nm: float = 0.001,
+    applied: Callable[[int], float] = lambda k: 0.0,
+    period_of: Callable[[int], int] = lambda k: k + 1,
 ) -> Path:
     """A small exo-hil session log: config, DBC, /can frames, /controller records."""
-    rec = SessionRecorder(path, list(CFG.robot.joints), chunk_size=chunk_size, clock_ns=lambda: 1)
+    now = [1]  # the log time of the frames: the cycle's
+    rec = SessionRecorder(
+        path, list(CFG.robot.joints), chunk_size=chunk_size, clock_ns=lambda: now[0]
+    )
     text = dump_toml(config_to_dict(CFG))
     rec.add_metadata("exo_hil.config", {"name": CFG.name, "toml": text})
     rec.add_attachment(Path(CFG.bus.dbc).name, "text/plain", CODEC.dbc_text.encode())
     n = len(NODES)
     for k in range(cycles):
-        t = 1_000_000 * (k + 1)
+        t = now[0] = 1_000_000 * period_of(k)
         if commands:
             points = tuple(TorqueSetpoint(node, step_nm * k, ControlWord.ENABLE) for node in NODES)
             for f in CODEC.encode(TorqueCommand(k % CODEC.counter_modulus, points)):
@@ -60,7 +66,7 @@ def _session_log(
                 rec.on_message_received(f)
         for node in NODES:
             status = DriveStatus(
-                node, 0.0, 0.0, 0.0, DriveState.ENABLED, FaultBits.NONE, 0, k % 256
+                node, 0.0, 0.0, applied(k), DriveState.ENABLED, FaultBits.NONE, 0, k % 256
             )
             f = CODEC.encode(status)[0]
             f.timestamp = t * 1e-9
@@ -312,6 +318,23 @@ def test_a_limit_exceeded_in_the_frames_fails_the_report(tmp_path: Path, good: P
     assert "-> FAIL" in result.stdout and "-> PASS" in result.stdout
     line = _error_line(result)
     assert "FAILED" in line and "steep.mcap" in line and "good.mcap" not in line
+
+
+def test_an_applied_step_over_a_gap_of_periods_is_no_violation(tmp_path: Path) -> None:
+    # the master stalled 10 periods after cycle 29 while the drives ramped 0.1 N·m (5
+    # steps of 0.02): within the rate limit for the time that passed
+    ramp = _session_log(
+        tmp_path / "gap.mcap",
+        applied=lambda k: 0.1 if k >= 30 else 0.0,
+        period_of=lambda k: k + 1 + (10 if k >= 30 else 0),
+    )
+    result = _invoke("report", ramp, "--no-plots")
+    assert result.exit_code == 0, result.output
+    assert "-> PASS" in result.stdout
+    # the same step from one period to the next is 5 times the rate limit
+    jump = _session_log(tmp_path / "jump.mcap", applied=lambda k: 0.1 if k >= 30 else 0.0)
+    result = _invoke("report", jump, "--no-plots")
+    assert result.exit_code == 1 and "-> FAIL" in result.stdout
 
 
 def test_report_help_documents_the_exit_codes() -> None:

@@ -1,0 +1,66 @@
+"""The safe stop also happens for what is not an exo-hil error: SystemExit from a
+controller, and a bus whose sends fail for a while."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from exo_hil.config import load_config
+from exo_hil.report.logfile import read_log
+from exo_hil.runtime import runner
+from exo_hil.runtime.loopback import LoopbackBus
+from exo_hil.runtime.runner import RunOptions, run_session
+
+
+class _ExitsAfter:
+    """The default controller, until its ``n``-th update raises ``SystemExit``."""
+
+    def __init__(self, inner: Any, n: int) -> None:
+        self._inner, self._left = inner, n
+
+    def update(self, obs: Any) -> Any:
+        self._left -= 1
+        if self._left == 0:
+            raise SystemExit(3)
+        return self._inner.update(obs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
+def test_system_exit_from_the_controller_stops_the_drives_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = runner.build_controller
+    monkeypatch.setattr(runner, "build_controller", lambda cfg: _ExitsAfter(real(cfg), 300))
+    cfg = load_config(None, overrides={"timing.duration_s": 1.0}, environ={})
+    log = tmp_path / "exit.mcap"
+    with pytest.raises(SystemExit):
+        run_session(cfg, RunOptions(log_path=log, sim="inprocess"))
+    events = [m["message"] for _, m in read_log(log).messages("/events")]
+    assert any(e.startswith("safe stop: SystemExit") for e in events), events
+    assert any("confirmed the quick stop" in e for e in events), events
+
+
+def test_failing_sends_still_end_in_a_safe_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    sends = {"n": 0}
+    real_send = LoopbackBus.send
+
+    def flaky(self: LoopbackBus, msg: can.Message, timeout: float | None = None) -> None:
+        sends["n"] += 1
+        if 2000 <= sends["n"] < 2003:  # three sends in a row fail (ENOBUFS, say)
+            raise can.CanOperationError("send failed: No buffer space available")
+        real_send(self, msg, timeout)
+
+    monkeypatch.setattr(LoopbackBus, "send", flaky)
+    cfg = load_config(None, overrides={"timing.duration_s": 2.0}, environ={})
+    result = run_session(cfg, RunOptions(log_path=None, sim="inprocess"))  # returns
+    assert result.exit_code == 1, result.reason
+    assert "CanOperationError" in result.reason
+    assert any(e.startswith("safe stop") for e in result.events)
+    assert any("quick stop" in e or "e-stop" in e for e in result.events[1:]), result.events
+    assert result.limit_violations == 0
