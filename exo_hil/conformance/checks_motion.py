@@ -120,8 +120,7 @@ def check_slew(ctx: Context) -> CheckResult:
                 # drive time between the two samples (realtime: the ticks it may have run)
                 dt = ctx.period_s
                 if h.realtime:
-                    gap = wall - w + ctx.settings.realtime_margin_s
-                    dt = (math.floor(gap / ctx.period_s) + 2) * ctx.period_s
+                    dt = h.slew_steps(wall - w) * ctx.period_s
                 rate = abs(st.torque_nm - u) / dt
                 lim = ctx.step_nm(st.node) / ctx.period_s
                 worst_ratio = max(worst_ratio, rate / lim)

@@ -216,16 +216,18 @@ class Harness:
         self.sync_wall.append(wall)
         self.cycle += 1
         statuses = m.collect_statuses(self.status_timeout_s)
-        steps = 1
-        if self.realtime:
-            # a wall-clock drive ramps on every physics tick between two SYNCs; its ticks
-            # are not ours: allow the scheduling margin on top of the gap we measured
-            gap = wall - self._last_sync_s + self.realtime_margin_s
-            steps = math.floor(gap / self.period_s) + 2
+        steps = self.slew_steps(wall - self._last_sync_s) if self.realtime else 1
         self._last_sync_s = wall
         self.monitor.observe(self.cycle, statuses, steps)
         self.last = statuses
         return statuses
+
+    def slew_steps(self, gap_s: float) -> int:
+        """The rate steps a wall-clock drive may take between two SYNCs ``gap_s`` apart:
+        one per period that passed, rounded, plus one for where in its period the drive
+        sampled. Not the timing margin: 10 ms of it would allow 12 steps a cycle, and a
+        drive without a slew clamp would pass."""
+        return max(1, math.floor(gap_s / self.period_s + 0.5)) + 1
 
     def run(
         self,
