@@ -403,13 +403,22 @@ class Session:
         )
         t_solve = time.perf_counter()
         try:
-            u = np.asarray(self.controller.update(obs), dtype=float)
+            raw = self.controller.update(obs)
+            if np.iscomplexobj(raw):  # a cast to float would drop its imaginary part
+                raise ControllerFaultError(f"controller produced a complex command {raw!r}")
+            u = np.asarray(raw, dtype=float)
+        except ControllerFaultError:
+            raise
         except ExoHilError as err:
             raise ControllerFaultError(f"controller failed: {err}") from err
         except Exception as err:  # any bug in a control law must end in a safe stop
             raise ControllerFaultError(f"controller raised {type(err).__name__}: {err}") from err
         solve_s = time.perf_counter() - t_solve
-        if u.shape != (self.n,) or not np.isfinite(u).all():
+        if u.shape != (self.n,):
+            raise ControllerFaultError(
+                f"controller produced a command of shape {u.shape}, expected ({self.n},)"
+            )
+        if not np.isfinite(u).all():
             raise ControllerFaultError(f"controller produced a non-finite command {u.tolist()}")
         # last line of defence: never send a torque outside the configured box
         u = np.minimum(np.maximum(u, self._u_min), self._u_max)
@@ -430,7 +439,12 @@ class Session:
         applied = obs.u_applied_nm if obs.u_applied_nm is not None else u
         rec.joint_state("/joint_states", t_ns, obs.q_rad, obs.dq_rad_s, applied)
         rec.joint_state("/joint_targets", t_ns, obs.q_ref_rad, obs.dq_ref_rad_s, u)
-        info = self.controller.info()
+        try:
+            info = self.controller.info()
+        except Exception as err:  # a control law's bug: a controller fault (exit 7)
+            raise ControllerFaultError(
+                f"controller info() raised {type(err).__name__}: {err}"
+            ) from err
         if self._psi_diagonal:
             nn, step = self.n * self.n, self.n + 1
             for key, value in info.items():

@@ -64,3 +64,47 @@ def test_failing_sends_still_end_in_a_safe_stop(monkeypatch: pytest.MonkeyPatch)
     assert any(e.startswith("safe stop") for e in result.events)
     assert any("quick stop" in e or "e-stop" in e for e in result.events[1:]), result.events
     assert result.limit_violations == 0
+
+
+class _Misbehaves:
+    """The default controller, with one defect switched on after 100 updates."""
+
+    def __init__(self, inner: Any, kind: str) -> None:
+        self._inner, self._kind, self._k = inner, kind, 0
+
+    def update(self, obs: Any) -> Any:
+        u = self._inner.update(obs)
+        self._k += 1
+        if self._k > 100 and self._kind == "shape":
+            return u[:-1]
+        if self._k > 100 and self._kind == "complex":
+            return u + 0.5j
+        return u
+
+    def info(self) -> Any:
+        if self._k > 100 and self._kind == "info":
+            raise RuntimeError("no internals")
+        return self._inner.info()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
+@pytest.mark.parametrize(
+    ("kind", "reason"),
+    [
+        ("shape", "a command of shape (4,), expected (5,)"),
+        ("complex", "a complex command"),
+        ("info", "controller info() raised RuntimeError: no internals"),
+    ],
+)
+def test_a_misbehaving_controller_is_a_controller_fault(
+    monkeypatch: pytest.MonkeyPatch, kind: str, reason: str
+) -> None:
+    real = runner.build_controller
+    monkeypatch.setattr(runner, "build_controller", lambda cfg: _Misbehaves(real(cfg), kind))
+    cfg = load_config(None, overrides={"timing.duration_s": 0.5}, environ={})
+    result = run_session(cfg, RunOptions(log_path=None, sim="inprocess"))
+    assert result.exit_code == 7, result.reason
+    assert reason in result.reason
+    assert result.limit_violations == 0
