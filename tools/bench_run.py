@@ -146,7 +146,8 @@ def _cpu_rows(
 
 def _row(name: str, res: SessionResult, wall: float, target: str) -> str:
     rf = res.sim_s / wall if wall else 0.0
-    run_rf = (res.run_cycles * 1e-3) / res.run_wall_s if res.run_wall_s else 0.0
+    period_s = res.sim_s / res.cycles if res.cycles else 0.0
+    run_rf = (res.run_cycles * period_s) / res.run_wall_s if res.run_wall_s else 0.0
     per_cycle = res.run_wall_s / res.run_cycles * 1e6 if res.run_cycles else 0.0
     return (
         f"{name:<20} {res.reason[:22]:<22} {wall:>8.2f} {per_cycle:>10.0f} {run_rf:>8.1f}x"

@@ -113,17 +113,17 @@ def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def _stop_when_orphaned(stop: threading.Event, period_s: float = 0.5) -> None:
+def _stop_when_orphaned(stop: threading.Event) -> None:
     """Stop when the parent process is gone (a spawner killed without cleaning up)."""
+    from exo_hil.runtime.process import watch_parent
+
     parent = os.getppid()
 
-    def watch() -> None:
-        while not stop.wait(period_s):
-            if os.getppid() != parent:
-                _log.warning("parent process %d is gone: stopping", parent)
-                stop.set()
+    def gone() -> None:
+        _log.warning("parent process %d is gone: stopping", parent)
+        stop.set()
 
-    threading.Thread(target=watch, name="exo-hil-parent-watch", daemon=True).start()
+    watch_parent(gone, parent=parent, stop=stop)
 
 
 @click.command("firmware")

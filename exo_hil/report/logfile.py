@@ -246,7 +246,7 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
                     elif opcode == _OP_STATISTICS:
                         stats = Statistics.read(ReadDataStream(io.BytesIO(body)))
                     elif opcode == _OP_FOOTER:
-                        if len(body) != _FOOTER_RECORD - 9:
+                        if len(body) != _FOOTER_RECORD - _RECORD.size:
                             raise _Corrupt(f"a footer record of {len(body)} bytes")
                         tail = f.read(len(_MAGIC) + 1)
                         if tail == _MAGIC:
@@ -257,7 +257,7 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
                                 f"the file ends inside its closing magic ({len(tail)} of "
                                 f"{len(_MAGIC)} bytes)"
                             )
-                        f.seek(offset + 9 + len(body))
+                        f.seek(offset + _RECORD.size + len(body))
                         raise _Corrupt("a footer record that is not at the end of the file")
                 except _Truncated:
                     raise
@@ -329,7 +329,7 @@ def _ends_in_footer(f: IO[bytes], size: int) -> bool:
     tail = f.read()
     return tail[-len(_MAGIC) :] == _MAGIC and _RECORD.unpack_from(tail, 0) == (
         _OP_FOOTER,
-        _FOOTER_RECORD - 9,
+        _FOOTER_RECORD - _RECORD.size,
     )
 
 

@@ -13,7 +13,6 @@ import contextlib
 import logging
 import multiprocessing
 import os
-import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -133,17 +132,12 @@ class _Inline(concurrent.futures.Executor):
         return fut
 
 
-def _exit_with_parent(parent: int, period_s: float = 0.5) -> None:
+def _exit_with_parent(parent: int) -> None:
     """Worker initializer: end this worker when the reproduction's process is gone
     (killed without cleaning up), instead of running sessions nobody will read."""
+    from exo_hil.runtime.process import watch_parent
 
-    def watch() -> None:
-        while True:
-            time.sleep(period_s)
-            if os.getppid() != parent:
-                os._exit(130)
-
-    threading.Thread(target=watch, name="exo-hil-parent-watch", daemon=True).start()
+    watch_parent(lambda: os._exit(130), parent=parent)
 
 
 def _executor(jobs: int) -> concurrent.futures.Executor:
