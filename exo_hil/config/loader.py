@@ -154,7 +154,7 @@ def read_config_source(source: str | os.PathLike[str]) -> tuple[str, str]:
             "TOML files are UTF-8 (save it as UTF-8)"
         )
     try:
-        return str(path), raw.decode("utf-8-sig")  # a UTF-8 byte order mark is dropped
+        return str(path), raw.decode("utf-8")  # a UTF-8 byte order mark: parse_toml drops it
     except UnicodeDecodeError as err:
         raise ConfigFileError(f"{path}: cannot read config file: {err}") from err
 

@@ -16,11 +16,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 from numpy.typing import NDArray
 
 from exo_hil.can.codec import Codec
 from exo_hil.config import build_config
+from exo_hil.config.loader import parse_toml
 from exo_hil.config.schema import Config
 from exo_hil.errors import DbcError, ExoHilError, LogFileError
 from exo_hil.report.frames import frame_audit
@@ -165,9 +165,10 @@ def log_config(log: SessionLog) -> Config:
     text = log.config_toml
     if text is None:
         raise LogFileError(f"{log.path}: the log carries no configuration")
+    label = f"{log.path} (recorded config)"
     try:
-        return build_config(tomllib.loads(text), f"{log.path} (recorded config)")
-    except (tomllib.TOMLDecodeError, ExoHilError) as err:
+        return build_config(parse_toml(label, text), label)
+    except ExoHilError as err:  # ConfigSyntaxError for TOML that does not parse
         raise LogFileError(f"{log.path}: recorded configuration unreadable: {err}") from err
 
 
