@@ -90,6 +90,12 @@ class SessionError(ExoHilError, RuntimeError):
     """A HIL session that could not start or had to stop."""
 
 
+class SessionInterrupted(SessionError):
+    """Ctrl-C (SIGINT) or SIGTERM during the session."""
+
+    exit_code = 130
+
+
 class LogFileError(ExoHilError, OSError):
     """A session log that cannot be read or written."""
 

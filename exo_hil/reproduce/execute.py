@@ -19,11 +19,12 @@ from typing import Any
 
 from exo_hil.config import load_config
 from exo_hil.config.schema import Config
+from exo_hil.errors import SessionInterrupted
 from exo_hil.report.analysis import Analysis, analyze, gc_paused
 from exo_hil.report.logfile import read_log
 from exo_hil.reproduce.metrics import SetpointAudit, setpoint_audit
 from exo_hil.reproduce.plan import RunSpec
-from exo_hil.runtime.session import SessionInterrupted, SessionResult
+from exo_hil.runtime.session import SessionResult
 
 log = logging.getLogger(__name__)
 

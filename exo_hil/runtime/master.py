@@ -39,7 +39,7 @@ from exo_hil.can.messages import (
     TorqueCommand,
     TorqueSetpoint,
 )
-from exo_hil.errors import FrameError, SessionError
+from exo_hil.errors import FrameError, SessionError, SessionInterrupted
 
 log = logging.getLogger(__name__)
 
@@ -134,6 +134,8 @@ class DriveMaster:
         self.heartbeats: dict[int, Heartbeat] = {}
         self.param_responses: dict[tuple[int, Param], ParamResponse] = {}
         self.last_command_counter = 0
+        #: set (by a signal handler) to end a wait at once, with SessionInterrupted
+        self.interrupted = False
         #: buses that can send several frames in one go (exovcan) save a wake-up each
         self._send_batch: Callable[[list[can.Message]], None] | None = getattr(
             bus, "send_batch", None
@@ -244,9 +246,20 @@ class DriveMaster:
             frame = self.bus.recv(timeout=0.0)
         return handled
 
-    def _wait(self, done: Callable[[], bool], timeout_s: float, step_s: float = 0.002) -> bool:
+    def _wait(
+        self,
+        done: Callable[[], bool],
+        timeout_s: float,
+        step_s: float = 0.002,
+        *,
+        abortable: bool = False,
+    ) -> bool:
+        """Poll until ``done()`` or the timeout; an ``abortable`` wait (for drives not yet
+        enabled) ends at once with SessionInterrupted when :attr:`interrupted` is set."""
         deadline = self._now() + timeout_s
         while not done():
+            if abortable and self.interrupted:  # Ctrl-C (a signal handler set it)
+                raise SessionInterrupted("interrupted while waiting for the drives")
             remaining = deadline - self._now()
             if remaining <= 0:
                 return done()
@@ -288,7 +301,7 @@ class DriveMaster:
         while True:
             self.statuses = [None] * len(self.node_ids)
             self.send_sync()
-            self._wait(lambda: False, sync_period_s)
+            self._wait(lambda: False, sync_period_s, abortable=True)
             seen |= set(self.heartbeats)
             seen |= {n for n, s in zip(self.node_ids, self.statuses, strict=True) if s}
             missing = [n for n in self.node_ids if n not in seen]

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from exo_hil.can.messages import ControlWord, DriveState, FaultBits, Param, StopReason
 from exo_hil.config.schema import Config
 from exo_hil.control import Observation
-from exo_hil.errors import ExoHilError, LogFileError, SessionError
+from exo_hil.errors import ExoHilError, LogFileError, SessionError, SessionInterrupted
 from exo_hil.runtime.clock import Clock, LockstepClock
 from exo_hil.runtime.master import DriveMaster, StatusTimeoutError
 from exo_hil.runtime.trajectory import QuinticMove, Reference, ReferenceRows, therapy_trajectory
@@ -66,12 +66,6 @@ class DriveSettingsError(SessionError):
     """A drive's limits are looser than the configured safety limits."""
 
     exit_code = 8
-
-
-class SessionInterrupted(SessionError):
-    """Ctrl-C (SIGINT) or SIGTERM during the session."""
-
-    exit_code = 130
 
 
 class Controller(Protocol):
@@ -259,8 +253,10 @@ class Session:
             getattr(log, "warning" if level in ("warning", "error", "fatal") else "info")(message)
 
     def interrupt(self) -> None:
-        """Ask the session to stop safely at the next cycle (signal handlers call this)."""
+        """Ask the session to stop safely at the next cycle (signal handlers call this);
+        a wait for the drives (before any is enabled) ends at once."""
         self._interrupted = True
+        self.master.interrupted = True
 
     def _start_cycle(self) -> None:
         """Wait for the cycle's slot and send its SYNC (the drives sample and answer)."""
