@@ -497,6 +497,14 @@ class Codec:
         return spec.slots if spec is not None else ()
 
     @property
+    def drive_frame_ids(self) -> frozenset[int]:
+        """Ids of the frames the drives send (status, heartbeat, emergency, parameter
+        response): every DBC message that ``Master`` does not send."""
+        return frozenset(
+            s.frame_id for s in self._by_id.values() if "Master" not in (s.db_message.senders or [])
+        )
+
+    @property
     def command_frame_ids(self) -> tuple[int, ...]:
         """Ids of the TorqueCommand frames, ascending."""
         return tuple(sorted({s.frame_id for s in self._cmd_by_node.values()}))

@@ -43,9 +43,6 @@ from exo_hil.errors import FrameError, SessionError, SessionInterrupted
 
 log = logging.getLogger(__name__)
 
-#: frame ids the master accepts (drive -> master); anything else is ignored quietly
-_DRIVE_ID_BASES = (0x080, 0x180, 0x580, 0x700)
-
 #: positional constructors of the command's frozen dataclasses, ~4x faster than theirs
 _make_setpoint = compile_constructor(TorqueSetpoint)
 _make_command = compile_constructor(TorqueCommand)
@@ -123,6 +120,7 @@ class DriveMaster:
         self.codec = codec
         self.node_ids = tuple(node_ids)
         self._index = {node: i for i, node in enumerate(self.node_ids)}
+        self._drive_ids = codec.drive_frame_ids  # what the DBC says drives send
         self.listener = listener
         self.service = service
         self._now = monotonic
@@ -203,8 +201,8 @@ class DriveMaster:
     # ---------------------------------------------------------------- receiving
     def _handle(self, frame: can.Message) -> None:
         fid = frame.arbitration_id
-        if frame.is_error_frame or (fid & 0x780) not in _DRIVE_ID_BASES or (fid & 0x7F) == 0:
-            return  # not from a drive: another master's traffic, or our own echo
+        if frame.is_error_frame or fid not in self._drive_ids:
+            return  # not a drive's frame (the DBC's): another master's traffic, our echo
         if self.listener is not None:
             # SocketCAN marks every frame that came from this host (all of vcan) as not
             # rx; what the master receives is rx by definition
