@@ -24,8 +24,13 @@ from exo_hil.reproduce.paper import DURATION_S, EXAMPLES, TABLE2
 from exo_hil.reproduce.plan import ABLATION_EXAMPLE, ABLATIONS
 
 
-def _f(v: float, digits: int = 4) -> str:
+def _f(v: float | None, digits: int = 4) -> str:
     return "—" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _joints(values: Sequence[float | None], digits: int = 4) -> str:
+    """One value per joint, ``a / b / c`` ("—" where there is none)."""
+    return " / ".join(_f(v, digits) for v in values)
 
 
 def _finite(values: Sequence[float]) -> list[float | None]:
@@ -358,14 +363,8 @@ def render_markdown(report: dict[str, Any]) -> str:
             rows.append(
                 [
                     r["key"],
-                    " / ".join(
-                        _f(v) if v is not None else "—"
-                        for v in r["rms_velocity_error_before_payload"]
-                    ),
-                    " / ".join(
-                        _f(v) if v is not None else "—"
-                        for v in r["rms_velocity_error_after_payload"]
-                    ),
+                    _joints(r["rms_velocity_error_before_payload"]),
+                    _joints(r["rms_velocity_error_after_payload"]),
                 ]
             )
         lines += _table(["run", "RMS on [0, 10) s per joint", "RMS on [10, 20) s"], rows)
@@ -439,8 +438,8 @@ def render_markdown(report: dict[str, Any]) -> str:
             [
                 f"Example {e['example']}",
                 e["controller"],
-                " / ".join(_f(v) if v is not None else "—" for v in e["ideal"]),
-                " / ".join(_f(v) if v is not None else "—" for v in e["realistic"]),
+                _joints(e["ideal"]),
+                _joints(e["realistic"]),
                 "completed" if e["realistic_completed"] else f"stopped: {e['realistic_reason']}",
             ]
             for e in report["ideal_vs_realistic"]
@@ -459,8 +458,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         rows = [
             [
                 f"Example {e['example']}",
-                " / ".join(_f(v) if v is not None else "—" for v in e["paper_law"]),
-                " / ".join(_f(v) if v is not None else "—" for v in e["robust"]),
+                _joints(e["paper_law"]),
+                _joints(e["robust"]),
                 f"{e['delay_compensation']}, " + " / ".join(f"{v:g}" for v in e["dead_zone_rad_s"]),
                 "completed" if e["robust_completed"] else f"stopped: {e['robust_reason']}",
             ]
@@ -482,7 +481,7 @@ def render_markdown(report: dict[str, Any]) -> str:
         rows = [
             [
                 e["variant"],
-                " / ".join(_f(v) if v is not None else "—" for v in e["rms"]),
+                _joints(e["rms"]),
                 "completed"
                 if e["completed"]
                 else f"stopped after {e['run_cycles']} cycles: {e['reason']}",
@@ -497,10 +496,10 @@ def render_markdown(report: dict[str, Any]) -> str:
             [
                 f"Example {e['example']}",
                 e["drives"],
-                " / ".join(_f(v) if v is not None else "—" for v in e["off"]),
-                " / ".join(_f(v) if v is not None else "—" for v in e["on"]),
-                " / ".join(_f(v, 2) if v is not None else "—" for v in e["max_abs_velocity_off"]),
-                " / ".join(_f(v, 2) if v is not None else "—" for v in e["max_abs_velocity_on"]),
+                _joints(e["off"]),
+                _joints(e["on"]),
+                _joints(e["max_abs_velocity_off"], 2),
+                _joints(e["max_abs_velocity_on"], 2),
                 "completed" if e["on_completed"] else f"stopped: {e['on_reason']}",
             ]
             for e in report["envelope"]
@@ -528,8 +527,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         rows = [
             [
                 f"Example {e['example']}",
-                " / ".join(_f(v) if v is not None else "—" for v in e["hildreth"]),
-                " / ".join(_f(v) if v is not None else "—" for v in e["piqp"]),
+                _joints(e["hildreth"]),
+                _joints(e["piqp"]),
                 " / ".join(
                     f"{v:.2e}" if v is not None else "—" for v in e["max_command_difference_nm"]
                 ),
