@@ -35,6 +35,7 @@ class Clock(Protocol):
 
     period_s: float
     stats: TimingStats
+    skipped: int  #: periods lost to overruns so far: cycle k runs in period k + skipped
 
     def start(self, first_cycle: int = 0) -> None: ...
 
@@ -53,6 +54,7 @@ class LockstepClock:
     def __init__(self, period_s: float) -> None:
         self.period_s = period_s
         self.stats = TimingStats()
+        self.skipped = 0  #: periods lost to overruns: none, in lockstep
 
     def start(self, first_cycle: int = 0) -> None:
         """Nothing to align to."""
@@ -76,24 +78,24 @@ class RealtimeClock:
         self.period_s = period_s
         self.stats = TimingStats()
         self._t0 = 0.0
-        self._skipped = 0
+        self.skipped = 0  #: periods lost to overruns so far (see :meth:`slot`)
 
     def start(self, first_cycle: int = 0) -> None:
         """Cycle ``first_cycle`` starts now (the cycles before it, and the periods they
         lost, are history: :meth:`slot` goes on from them)."""
         if first_cycle == 0:
-            self._skipped = 0
-        self._t0 = time.perf_counter() - (first_cycle + self._skipped) * self.period_s
+            self.skipped = 0
+        self._t0 = time.perf_counter() - (first_cycle + self.skipped) * self.period_s
 
     def wait_cycle(self, k: int) -> float:
         """Sleep/spin until cycle ``k``'s slot; count an overrun when it is already past."""
-        target = self._t0 + (k + self._skipped) * self.period_s
+        target = self._t0 + (k + self.skipped) * self.period_s
         now = time.perf_counter()
         if now - target > self.period_s:
             # overrun: the previous cycle ate this slot; re-align to the next slot
             lost = int((now - target) / self.period_s)
             self.stats.overruns += 1
-            self._skipped += lost
+            self.skipped += lost
             target += lost * self.period_s
         remaining = target - now
         if remaining > self.spin_s:
@@ -109,7 +111,7 @@ class RealtimeClock:
     def slot(self, k: int) -> int:
         """The wall-clock period of cycle ``k``: after an overrun the lost periods count,
         so the log's time shows a stall of the master as the gap it was."""
-        return k + self._skipped
+        return k + self.skipped
 
 
 def make_clock(kind: str, period_s: float) -> LockstepClock | RealtimeClock:

@@ -95,6 +95,8 @@ class Recorder(Protocol):
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None: ...
 
 
+_FLOAT = np.dtype(float)
+
 #: the drives' STOP_MODE parameter for each ``drives.stop_mode``
 STOP_MODES = {"sto": 0, "ss1": 1}
 
@@ -236,7 +238,7 @@ class Session:
     def now_ns(self) -> int:
         """Log time: the session start plus the time of the current cycle's period (in
         realtime the periods lost to overruns count too)."""
-        return self._t0_ns + round(self.clock.slot(self.cycle) * self.period_s * 1e9)
+        return self._t0_ns + round((self.cycle + self.clock.skipped) * self.period_s * 1e9)
 
     def event(self, level: str, message: str, *, echo: bool = True) -> None:
         """Record an event in the log, the result and (``echo``) the Python log.
@@ -400,7 +402,7 @@ class Session:
         t_solve = time.perf_counter()
         try:
             raw = self.controller.update(obs)
-            if np.iscomplexobj(raw):  # a cast to float would drop its imaginary part
+            if getattr(raw, "dtype", _FLOAT).kind == "c":  # float() would drop its imaginary part
                 raise ControllerFaultError(f"controller produced a complex command {raw!r}")
             u = np.asarray(raw, dtype=float)
         except ControllerFaultError:
