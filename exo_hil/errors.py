@@ -100,6 +100,13 @@ class LogFileError(ExoHilError, OSError):
     """A session log that cannot be read or written."""
 
 
+class UnreadableLogError(LogFileError):
+    """A file given as a session log that cannot be read as one (missing, not MCAP,
+    without its configuration): bad input, exit code 2."""
+
+    exit_code = 2
+
+
 class LogPathError(LogFileError):
     """A session log path that cannot be created (a folder, no permission): a usage
     error, found before the session starts."""

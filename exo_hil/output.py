@@ -50,6 +50,17 @@ def check_output(path: Path, what: str, *, not_same_as: Mapping[str, Path | None
         raise UsageError(f"{what} {path}: {parent} is not writable")
 
 
+def check_outputs(
+    outputs: Sequence[tuple[str, Path | None]], *, others: Mapping[str, Path | None] = {}
+) -> None:
+    """:func:`check_output` for every output given (option, path; None: not given), none
+    of them the same file as another output or as one of ``others``."""
+    given = [(what, path) for what, path in outputs if path is not None]
+    for what, path in given:
+        not_same = {**others, **{f"the {w} file": p for w, p in given if w != what}}
+        check_output(path, what, not_same_as=not_same)
+
+
 def _in_place(target: Path) -> bool:
     """Whether ``target`` exists and is not a regular file (a device, a pipe): such a
     target is written as it is (renaming over ``/dev/stdout`` would replace it)."""

@@ -19,7 +19,7 @@ import click
 from exo_hil.cli.options import config_option, overrides_from
 from exo_hil.config import load_config
 from exo_hil.errors import UsageError
-from exo_hil.output import check_output
+from exo_hil.output import check_outputs
 
 _log = logging.getLogger(__name__)
 
@@ -138,11 +138,8 @@ def command(
     ids = select(only.split(",") if only else ())
     if timing_margin is not None and not (math.isfinite(timing_margin) and timing_margin >= 0):
         raise UsageError(f"--timing-margin: expected a finite value >= 0 s, got {timing_margin}")
-    outputs = {"the --json file": json_out, "the --junit file": junit_out}
-    for what, path in (("--json", json_out), ("--junit", junit_out)):
-        if path is not None:  # found now, not after minutes of checks
-            others = {k: v for k, v in outputs.items() if not k.startswith(f"the {what} ")}
-            check_output(path, what, not_same_as=others)
+    # found now, not after minutes of checks
+    check_outputs([("--json", json_out), ("--junit", junit_out)])
     cfg = load_config(
         config_source, overrides=overrides_from(bus__channel=channel, bus__interface=interface)
     )

@@ -12,8 +12,8 @@ from pathlib import Path
 import can
 import click
 
-from exo_hil.errors import LogFileError, UsageError
-from exo_hil.output import check_output, written_whole
+from exo_hil.errors import UsageError
+from exo_hil.output import check_outputs, written_whole
 from exo_hil.report.frames import valid_frames
 from exo_hil.report.logfile import read_log
 
@@ -66,14 +66,8 @@ def command(log: Path, candump: Path | None, csv: Path | None, channel: str) -> 
     targets = [(o, t) for o, t in (("--candump", candump), ("--csv", csv)) if t is not None]
     if not targets:
         raise UsageError("export needs --candump OUT.log or --csv OUT.csv")
-    for option, target in targets:
-        others = {"the input log": log}
-        others.update({f"the {o} file": t for o, t in targets if o != option})
-        check_output(target, option, not_same_as=others)
-    try:
-        session = read_log(log)
-    except LogFileError as err:  # a path that is not a readable log: bad input, as in report
-        raise UsageError(str(err)) from err
+    check_outputs(targets, others={"the input log": log})
+    session = read_log(log)  # UnreadableLogError (exit 2): not a session log
     frames, skipped = valid_frames(session)
     if not frames:
         records = len(session.raw("/can"))

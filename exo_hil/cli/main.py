@@ -67,19 +67,17 @@ class ExoHilGroup(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
-        except ExoHilError as err:
+        except (ExoHilError, OSError) as err:  # OSError: a file the command had to use
             state = ctx.obj if isinstance(ctx.obj, CliState) else None
             if state is not None and state.debug:
                 raise
-            click.echo(f"exo-hil: error: {err}", err=True)
-            ctx.exit(err.exit_code)
-        except OSError as err:  # a file the command had to write or read: one line too
-            state = ctx.obj if isinstance(ctx.obj, CliState) else None
-            if state is not None and state.debug:
-                raise
-            where = f"{err.filename}: " if err.filename else ""
-            click.echo(f"exo-hil: error: {where}{err.strerror or err}", err=True)
-            ctx.exit(1)
+            if isinstance(err, ExoHilError):
+                message, code = str(err), err.exit_code
+            else:
+                where = f"{err.filename}: " if err.filename else ""
+                message, code = f"{where}{err.strerror or err}", 1
+            click.echo(f"exo-hil: error: {message}", err=True)
+            ctx.exit(code)
 
 
 def _configure_logging(verbose: int) -> None:

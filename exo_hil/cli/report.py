@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from exo_hil.errors import ExoHilError, LogFileError, UsageError
+from exo_hil.errors import ExoHilError, UsageError
 from exo_hil.output import strict_json
 from exo_hil.report.analysis import Analysis, analyze, gc_paused
 from exo_hil.report.logfile import read_log
@@ -173,11 +173,8 @@ def command(logs: tuple[Path, ...], out_dir: Path | None, as_json: bool, no_plot
     frame in the log) or INCOMPLETE (a corrupt log); see the exit codes below. In
     --json, numbers without a value (no samples) are null.
     """
-    try:
-        with gc_paused():
-            analyses = [analyze(read_log(p)) for p in logs]
-    except LogFileError as err:  # a path that is not a readable log: bad input
-        raise UsageError(str(err)) from err
+    with gc_paused():  # UnreadableLogError (exit 2) for a path that is not a session log
+        analyses = [analyze(read_log(p)) for p in logs]
     figures: list[Path] = []
     if not no_plots:
         figures = _plot(analyses, out_dir or logs[0].with_suffix(".report"), out_dir is not None)

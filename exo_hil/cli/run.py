@@ -12,7 +12,7 @@ import click
 from exo_hil.cli.options import config_option, overrides_from
 from exo_hil.config import load_config
 from exo_hil.config.schema import CLOCKS, CONTROLLERS, QP_BACKENDS, SIM_MODES
-from exo_hil.output import check_output, strict_json, write_whole
+from exo_hil.output import check_outputs, strict_json, write_whole
 from exo_hil.runtime.session import SessionResult
 
 
@@ -140,8 +140,7 @@ def command(
         path = None
     else:
         path = Path(log_path)
-    if summary_json is not None:
-        check_output(summary_json, "--summary-json", not_same_as={"the session log": path})
+    check_outputs([("--summary-json", summary_json)], others={"the session log": path})
     opts = RunOptions(log_path=path, sim=cfg.session.sim)
     bar = None
     if sys.stderr.isatty():

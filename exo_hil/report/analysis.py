@@ -22,7 +22,7 @@ from exo_hil.can.codec import Codec
 from exo_hil.config import build_config
 from exo_hil.config.loader import parse_toml
 from exo_hil.config.schema import Config
-from exo_hil.errors import DbcError, ExoHilError, LogFileError
+from exo_hil.errors import DbcError, ExoHilError, UnreadableLogError
 from exo_hil.report.frames import frame_audit
 from exo_hil.report.logfile import SessionLog
 from exo_hil.report.series import Series, read_series
@@ -164,12 +164,12 @@ def log_config(log: SessionLog) -> Config:
     """The configuration recorded in the log."""
     text = log.config_toml
     if text is None:
-        raise LogFileError(f"{log.path}: the log carries no configuration")
+        raise UnreadableLogError(f"{log.path}: the log carries no configuration")
     label = f"{log.path} (recorded config)"
     try:
         return build_config(parse_toml(label, text), label)
     except ExoHilError as err:  # ConfigSyntaxError for TOML that does not parse
-        raise LogFileError(f"{log.path}: recorded configuration unreadable: {err}") from err
+        raise UnreadableLogError(f"{log.path}: recorded configuration unreadable: {err}") from err
 
 
 def log_codec(log: SessionLog, cfg: Config) -> Codec:

@@ -38,7 +38,7 @@ from typing import IO, Any
 from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Metadata, Statistics
 
-from exo_hil.errors import LogFileError
+from exo_hil.errors import UnreadableLogError
 
 _MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")
@@ -188,7 +188,8 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
     try:
         f = open(p, "rb")  # noqa: SIM115 - closed below
     except OSError as err:
-        raise LogFileError(f"{p}: cannot open the session log: {err.strerror or err}") from err
+        reason = err.strerror or err
+        raise UnreadableLogError(f"{p}: cannot open the session log: {reason}") from err
     out = SessionLog(path=p)
     wanted = None if topics is None else set(topics)
     channels: dict[int, list[tuple[int, bytes]]] = {}
@@ -210,11 +211,11 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
         magic = f.read(len(_MAGIC))
         if magic != _MAGIC:
             if magic and _MAGIC.startswith(magic):
-                raise LogFileError(
+                raise UnreadableLogError(
                     f"{p}: truncated session log: the file ends after {len(magic)} bytes, "
                     "inside the MCAP magic"
                 )
-            raise LogFileError(
+            raise UnreadableLogError(
                 f"{p}: not an exo-hil MCAP session log (expected the MCAP magic at its start)"
             )
         skipping = indexed = False  # after a skipped chunk: count its indexed messages
@@ -301,11 +302,11 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
             out.skipped_messages = missing
     if not out._raw and not out.metadata:
         if out.truncated:
-            raise LogFileError(
+            raise UnreadableLogError(
                 f"{p}: truncated session log: the file ends after {size} bytes, before its "
                 "first channel (no channels found)"
             )
-        raise LogFileError(f"{p}: not an exo-hil MCAP session log (no channels found)")
+        raise UnreadableLogError(f"{p}: not an exo-hil MCAP session log (no channels found)")
     return out
 
 

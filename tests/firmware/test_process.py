@@ -10,6 +10,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import can
@@ -28,6 +29,7 @@ from exo_hil.can.messages import (
     Param,
     ParamResponse,
 )
+from exo_hil.config.schema import Config
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
 from .conftest import Master, make_config
@@ -177,39 +179,51 @@ class FakeClock:
         return self.t
 
 
-def test_realtime_physics_runs_and_watchdog_meets_stalled_controller(codec: Codec) -> None:
-    ch = "fw-rt"
-    mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-    ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-    clock = FakeClock()
+@contextmanager
+def _rig(
+    codec: Codec, channel: str, *, clock: str = "realtime", cfg: Config | None = None
+) -> Iterator[tuple[Master, VirtualExoskeleton, FakeClock, can.BusABC]]:
+    """A test master, the virtual drives on a fake wall clock, and a third bus member
+    (for foreign traffic), all on one python-can ``virtual`` channel."""
+    buses = [
+        can.Bus(interface="virtual", channel=channel, protocol=can.CanProtocol.CAN_FD)
+        for _ in range(3)
+    ]
+    fake = FakeClock()
     try:
-        master = Master(mbus, codec, NODES)
-        exo = VirtualExoskeleton(ebus, codec, make_config(), clock="realtime", time_source=clock)
+        exo = VirtualExoskeleton(
+            buses[1], codec, cfg or make_config(), clock=clock, time_source=fake
+        )
         try:
-            master.command(CW.READY)
-            master.command(CW.ENABLE, ARM)
-            exo.poll(0.0)
-            for _ in range(10):  # 10 ms of commands and SYNCs
-                clock.t += 0.001
-                master.command(CW.ENABLE, ARM)
-                master.sync()
-                exo.poll(0.0)
-            assert exo.ticks == 10
-            master.collect()
-            clock.t += 0.030  # the controller stalls: no SYNC, no command
-            exo.poll(0.0)
-            # the physics went on: alone from 1.5 T after the last SYNC, one period per T
-            assert exo.ticks == 39
-            got = master.collect()
-            assert {e.node for e in of(got, Emergency)} == set(NODES)
-            sts = of(got, DriveStatus)  # reported at once, without a SYNC
-            assert {s.node for s in sts} == set(NODES)
-            assert all(s.faults == FaultBits.WATCHDOG for s in sts)
+            yield Master(buses[0], codec, NODES), exo, fake, buses[2]
         finally:
             exo.close()
     finally:
-        mbus.shutdown()
-        ebus.shutdown()
+        for bus in buses:
+            bus.shutdown()
+
+
+def test_realtime_physics_runs_and_watchdog_meets_stalled_controller(codec: Codec) -> None:
+    with _rig(codec, "fw-rt") as (master, exo, clock, _):
+        master.command(CW.READY)
+        master.command(CW.ENABLE, ARM)
+        exo.poll(0.0)
+        for _ in range(10):  # 10 ms of commands and SYNCs
+            clock.t += 0.001
+            master.command(CW.ENABLE, ARM)
+            master.sync()
+            exo.poll(0.0)
+        assert exo.ticks == 10
+        master.collect()
+        clock.t += 0.030  # the controller stalls: no SYNC, no command
+        exo.poll(0.0)
+        # the physics went on: alone from 1.5 T after the last SYNC, one period per T
+        assert exo.ticks == 39
+        got = master.collect()
+        assert {e.node for e in of(got, Emergency)} == set(NODES)
+        sts = of(got, DriveStatus)  # reported at once, without a SYNC
+        assert {s.node for s in sts} == set(NODES)
+        assert all(s.faults == FaultBits.WATCHDOG for s in sts)
 
 
 def test_realtime_physics_is_phase_locked_to_sync(codec: Codec) -> None:
@@ -217,30 +231,18 @@ def test_realtime_physics_is_phase_locked_to_sync(codec: Codec) -> None:
     # periods a lockstep one does: the transport delay stays one sample (no 1-2 sample
     # wobble from a physics clock that runs out of phase with the master's SYNCs).
     def drive(clock: str) -> list[float]:
-        ch = f"fw-lock-{clock}"
-        mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-        ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-        fake = FakeClock()
-        try:
-            master = Master(mbus, codec, NODES)
-            exo = VirtualExoskeleton(ebus, codec, make_config(), clock=clock, time_source=fake)
-            try:
-                master.command(CW.READY)
-                master.command(CW.ENABLE, ARM)
+        with _rig(codec, f"fw-lock-{clock}", clock=clock) as (master, exo, fake, _):
+            master.command(CW.READY)
+            master.command(CW.ENABLE, ARM)
+            exo.poll(0.0)
+            for k in range(200):
+                fake.t = 100.0005 + 0.001 * k + 0.0002 * (-1) ** k
+                torque = 0.5 * ((k // 20) % 2)
+                master.command(CW.ENABLE, (torque + 0.3, 0.3, 0.3, 0.0, 0.0))
+                master.sync()
                 exo.poll(0.0)
-                for k in range(200):
-                    fake.t = 100.0005 + 0.001 * k + 0.0002 * (-1) ** k
-                    torque = 0.5 * ((k // 20) % 2)
-                    master.command(CW.ENABLE, (torque + 0.3, 0.3, 0.3, 0.0, 0.0))
-                    master.sync()
-                    exo.poll(0.0)
-                assert exo.ticks == 200
-                return exo.q
-            finally:
-                exo.close()
-        finally:
-            mbus.shutdown()
-            ebus.shutdown()
+            assert exo.ticks == 200
+            return exo.q
 
     assert drive("realtime") == drive("lockstep")
 
@@ -251,81 +253,56 @@ def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapse
     # A master that stalls for a few periods: the physics runs on alone, and the next
     # SYNC's velocity is Δp over those periods -- not Δp / T, several times too fast,
     # which fed the adaptive controller a spike it took for a change of plant.
-    ch = "fw-stall"
-    mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-    ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-    fake = FakeClock()
     cfg = make_config(**{"drives.velocity_filter_hz": 0.0})
-    try:
-        master = Master(mbus, codec, NODES)
-        exo = VirtualExoskeleton(ebus, codec, cfg, clock="realtime", time_source=fake)
-        try:
-            master.command(CW.READY)
+    with _rig(codec, "fw-stall", cfg=cfg) as (master, exo, fake, _):
+        master.command(CW.READY)
+        master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+        exo.poll(0.0)
+        t = 100.0005
+
+        def cycle(dt: float) -> float:
+            nonlocal t
+            t += dt
+            fake.t = t
             master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+            master.sync()
             exo.poll(0.0)
-            t = 100.0005
+            sts = [m for m in master.collect() if isinstance(m, DriveStatus)]
+            return next(s.velocity_rad_s for s in sts if s.node == 1)
 
-            def cycle(dt: float) -> float:
-                nonlocal t
-                t += dt
-                fake.t = t
-                master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
-                master.sync()
-                exo.poll(0.0)
-                sts = [m for m in master.collect() if isinstance(m, DriveStatus)]
-                return next(s.velocity_rad_s for s in sts if s.node == 1)
-
-            for _ in range(300):  # the arm accelerates under a steady torque
-                cycle(0.001)
-            before = cycle(0.001)
-            ticks = exo.ticks
-            after = cycle(0.0045)  # 4.5 T late: 4 periods ran alone before this SYNC
-            assert exo.ticks - ticks == 5  # the 4 alone and the one this SYNC starts
-            true = exo.dq[0]
-            assert abs(before) > 0.05
-            assert abs(after - before) < 0.2 * abs(before)  # no 4x spike
-            assert abs(after - true) < 0.2 * abs(true)
-        finally:
-            exo.close()
-    finally:
-        mbus.shutdown()
-        ebus.shutdown()
+        for _ in range(300):  # the arm accelerates under a steady torque
+            cycle(0.001)
+        before = cycle(0.001)
+        ticks = exo.ticks
+        after = cycle(0.0045)  # 4.5 T late: 4 periods ran alone before this SYNC
+        assert exo.ticks - ticks == 5  # the 4 alone and the one this SYNC starts
+        true = exo.dq[0]
+        assert abs(before) > 0.05
+        assert abs(after - before) < 0.2 * abs(before)  # no 4x spike
+        assert abs(after - true) < 0.2 * abs(true)
 
 
 def test_a_flood_of_frames_does_not_hold_the_realtime_physics(codec: Codec) -> None:
     """A babbling node: while the drives work through a burst of foreign frames, their
     periods (and with them the command watchdog) still run on the wall clock."""
-    ch = "fw-flood"
-    mbus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-    ebus = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-    flooder = can.Bus(interface="virtual", channel=ch, protocol=can.CanProtocol.CAN_FD)
-    clock = FakeClock()
-    try:
-        master = Master(mbus, codec, NODES)
-        exo = VirtualExoskeleton(ebus, codec, make_config(), clock="realtime", time_source=clock)
-        try:
-            master.command(CW.READY)
-            master.command(CW.ENABLE, ARM)
-            master.sync()
-            exo.poll(0.0)
-            start = exo.ticks
-            for _ in range(2000):
-                flooder.send(can.Message(arbitration_id=0x7F0, is_extended_id=False, data=bytes(8)))
-            seen: list[int] = []
-            handle = exo._handle
+    with _rig(codec, "fw-flood") as (master, exo, clock, flooder):
+        master.command(CW.READY)
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        exo.poll(0.0)
+        start = exo.ticks
+        for _ in range(2000):
+            flooder.send(can.Message(arbitration_id=0x7F0, is_extended_id=False, data=bytes(8)))
+        seen: list[int] = []
+        handle = exo._handle
 
-            def timed_handle(frame: can.Message) -> None:
-                clock.t += 20e-6  # each foreign frame costs the drives 20 µs: 40 ms in all
-                seen.append(exo.ticks)
-                handle(frame)
+        def timed_handle(frame: can.Message) -> None:
+            clock.t += 20e-6  # each foreign frame costs the drives 20 µs: 40 ms in all
+            seen.append(exo.ticks)
+            handle(frame)
 
-            exo._handle = timed_handle  # type: ignore[method-assign]
-            exo.poll(0.0)
-            # the periods ran during the burst, not only after it; the watchdog met it
-            assert max(seen[:1900]) - start >= 30
-            assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
-        finally:
-            exo.close()
-    finally:
-        for bus in (mbus, ebus, flooder):
-            bus.shutdown()
+        exo._handle = timed_handle  # type: ignore[method-assign]
+        exo.poll(0.0)
+        # the periods ran during the burst, not only after it; the watchdog met it
+        assert max(seen[:1900]) - start >= 30
+        assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
