@@ -8,12 +8,14 @@ Modules, in the order a frame meets them (bus -> firmware -> plant -> status):
 :mod:`~firmware_sim.bus_side` (frames in: checks, sessions, rejects),
 :mod:`~firmware_sim.exoskeleton` (``VirtualExoskeleton``: the cycle -- SYNC, physics,
 clocks -- of drives + plant + patient on a bus), :mod:`~firmware_sim.drive` (the
-drives: :mod:`~firmware_sim.bank`, the n drives stepped as arrays, over the scalar
-reference :mod:`~firmware_sim.reference`, with :mod:`~firmware_sim.limits` and
-:mod:`~firmware_sim.settings`), :mod:`~firmware_sim.encoder`,
-:mod:`~firmware_sim.plant` (PyBullet),
+drives: the scalar firmware :mod:`~firmware_sim.reference`, with
+:mod:`~firmware_sim.limits` and :mod:`~firmware_sim.settings`),
+:mod:`~firmware_sim.encoder`, :mod:`~firmware_sim.plant` (PyBullet),
 :mod:`~firmware_sim.patient`, :mod:`~firmware_sim.defects` (defect injection),
-:mod:`~firmware_sim.models.anthropometry` (the URDF generator), and
-:mod:`~firmware_sim.params` (the ``[drives]``, ``[plant]``, ``[patient]`` sections, declared
-in :mod:`exo_hil.config.exoskeleton`).
+:mod:`~firmware_sim.models.anthropometry` (the URDF generator).
+
+What it reads of the configuration is :class:`~firmware_sim.spec.ExoskeletonSpec`
+(node ids, period, the ``[drives]``, ``[plant]``, ``[patient]`` sections of
+:mod:`~firmware_sim.params`, declared in :mod:`exo_hil.config.exoskeleton`), built
+from a whole configuration by :func:`exo_hil.runtime.exoskeleton_spec.exoskeleton_spec`.
 """

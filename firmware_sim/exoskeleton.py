@@ -38,13 +38,13 @@ import can
 from exo_hil.can.batch import RecvBatch, SendBatch, batch_io
 from exo_hil.can.codec import Codec
 from exo_hil.can.messages import DriveState, Message
-from exo_hil.config.schema import Config
 from exo_hil.errors import FirmwareError
 from firmware_sim.bus_side import REJECT_REASONS, BusSide, reject_reason, status_window
 from firmware_sim.defects import parse_defects
 from firmware_sim.drive import Drive, DriveCounters, DriveSettings
 from firmware_sim.patient import Patient
 from firmware_sim.plant import DriveTrain, Plant
+from firmware_sim.spec import ExoskeletonSpec
 
 __all__ = ["CLOCKS", "REJECT_REASONS", "VirtualExoskeleton", "reject_reason"]
 
@@ -67,7 +67,7 @@ def _no_bus_recv(timeout: float | None) -> list[can.Message]:
 
 
 class VirtualExoskeleton(BusSide):
-    """The drives of ``cfg.robot.node_ids`` in front of the plant and the patient.
+    """The drives of ``spec.node_ids`` in front of the plant and the patient.
 
     Parameters
     ----------
@@ -76,14 +76,15 @@ class VirtualExoskeleton(BusSide):
         only (benchmarks, unit tests).
     codec
         The shared codec (:meth:`exo_hil.can.codec.Codec.load`).
-    cfg
-        The configuration (``robot``, ``timing``, ``drives``, ``plant``, ``patient``).
+    spec
+        What it reads of the configuration (node ids, period, drives, plant, patient:
+        :func:`exo_hil.runtime.exoskeleton_spec.exoskeleton_spec` builds it).
     clock
         ``"lockstep"`` or ``"realtime"``.
     seed
         Seed of every random source (encoder noise, voluntary effort).
     defects
-        Extra defect names on top of ``cfg.drives.defects`` (need
+        Extra defect names on top of ``spec.drives.defects`` (need
         ``EXOHIL_ALLOW_DEFECTS=1`` in ``environ``).
     environ
         Environment for the defect switch (default ``os.environ``).
@@ -103,7 +104,7 @@ class VirtualExoskeleton(BusSide):
         self,
         bus: can.BusABC | None,
         codec: Codec,
-        cfg: Config,
+        spec: ExoskeletonSpec,
         *,
         clock: str = "lockstep",
         seed: int = 0,
@@ -121,18 +122,18 @@ class VirtualExoskeleton(BusSide):
         self._send_batch: SendBatch = _no_bus_send
         self._recv_batch: RecvBatch = _no_bus_recv
         self.codec = codec
-        self.cfg = cfg
+        self.spec = spec
         self.clock = clock
         self._realtime = clock == "realtime"
         self.seed = seed
         self._now_wall = time_source
-        self.period_s = cfg.timing.period_s
-        n = cfg.robot.n
+        self.period_s = spec.period_s
+        n = spec.n
         self.n = n
-        self.defects = parse_defects([*cfg.drives.defects, *defects], environ)
-        dp = cfg.drives
+        self.defects = parse_defects([*spec.drives.defects, *defects], environ)
+        dp = spec.drives
         range_check = dp.range_check == "on" or (
-            dp.range_check == "auto" and cfg.plant.model == "realistic"
+            dp.range_check == "auto" and spec.plant.model == "realistic"
         )
         self.drives: tuple[Drive, ...] = tuple(
             Drive(
@@ -144,7 +145,7 @@ class VirtualExoskeleton(BusSide):
                 seed=seed * 1000 + i + 1,
                 window=status_window(codec, node),
             )
-            for i, node in enumerate(cfg.robot.node_ids)
+            for i, node in enumerate(spec.node_ids)
         )
         self._listen(codec, key, nonce_source)
         self.receipt = dp.apply_at == "receipt"
@@ -154,13 +155,13 @@ class VirtualExoskeleton(BusSide):
         self.train = DriveTrain.from_params(dp, n)
         self._gear_losses = not self.train.lossless
         self.plant = Plant(
-            cfg.plant,
+            spec.plant,
             n,
             period_s=self.period_s,
-            q0=cfg.plant.initial_pose_rad,
+            q0=spec.plant.initial_pose_rad,
             armature_kg_m2=self.train.armature_kg_m2,
         )
-        self.patient = Patient(cfg.patient, n, period_s=self.period_s, seed=seed + 7919)
+        self.patient = Patient(spec.patient, n, period_s=self.period_s, seed=seed + 7919)
         self._patient_on = self.patient.active
         self.cycles = 0  # SYNCs handled
         self.ticks = 0  # physics periods run
@@ -325,7 +326,7 @@ class VirtualExoskeleton(BusSide):
         # apart). Measured at the wait's end, a slow host's delay between the empty
         # receive and the clock read would count as the master's silence.
         now = self._now_wall()
-        if waited_from - self._last_activity >= self.cfg.drives.heartbeat_period_s:
+        if waited_from - self._last_activity >= self.spec.drives.heartbeat_period_s:
             self._last_activity = now
             for d in self.drives:
                 d.send_heartbeat()

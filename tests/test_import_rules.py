@@ -6,8 +6,11 @@ still a dependency) and under ``TYPE_CHECKING`` (a type is a dependency too). Th
 rules:
 
 - ``exo_hil.config`` imports nothing from ``firmware_sim``;
-- ``firmware_sim`` imports nothing from ``exo_hil.runtime``, ``exo_hil.control`` or
-  ``exo_hil.conformance``;
+- ``exo_hil.profiles`` imports nothing from ``exo_hil.runtime`` (the runtime picks the
+  profile);
+- ``firmware_sim`` imports nothing from ``exo_hil.runtime``, ``exo_hil.control``,
+  ``exo_hil.conformance`` or ``exo_hil.config.schema`` (it takes its own
+  ``firmware_sim.spec.ExoskeletonSpec``, not the whole ``Config``);
 - ``exo_hil.control`` imports the standard library, numpy, the QP backends and
   ``exo_hil.errors``, nothing else;
 - no cycle between packages, and none between the modules of one package, except the
@@ -30,19 +33,23 @@ TOPS = ("exo_hil", "firmware_sim")
 #: package -> packages it must never import
 FORBIDDEN = {
     "exo_hil.config": ("firmware_sim",),
-    "firmware_sim": ("exo_hil.runtime", "exo_hil.control", "exo_hil.conformance"),
+    # the runtime picks the profile; the masters (exo_master.py beside cia402's and
+    # moteus's) and the exo profile's startup check live under exo_hil.profiles
+    "exo_hil.profiles": ("exo_hil.runtime",),
+    # the virtual exoskeleton reads its own narrow config (firmware_sim.spec), built
+    # from the whole Config by exo_hil.runtime.exoskeleton_spec
+    "firmware_sim": (
+        "exo_hil.runtime",
+        "exo_hil.control",
+        "exo_hil.conformance",
+        "exo_hil.config.schema",
+    ),
 }
 #: what exo_hil.control may import besides the standard library and itself
 CONTROL_ALLOWED = ("numpy", "piqp", "exo_hil.errors")
 
-#: package edges that close a cycle and stay, with why (issue 20 lists them as left)
-KNOWN_PACKAGE_CYCLE_EDGES = {
-    ("exo_hil.profiles", "exo_hil.runtime"): (
-        "the cia402 and moteus masters reuse exo_hil.runtime.master (MasterCounters, the "
-        "exo profile's DriveMaster) and the exo profile calls runtime.runner's "
-        "check_limits_fit; the masters move under exo_hil.profiles with the transport work"
-    ),
-}
+#: package edges that close a cycle and stay, with why (none is left)
+KNOWN_PACKAGE_CYCLE_EDGES: dict[tuple[str, str], str] = {}
 #: module edges that close a cycle inside one package and stay, with why
 KNOWN_MODULE_CYCLE_EDGES: dict[tuple[str, str], str] = {}
 

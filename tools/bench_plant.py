@@ -48,6 +48,7 @@ from exo_hil.can.messages import (
     TorqueSetpoint,
 )
 from exo_hil.config import load_config
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from firmware_sim.exoskeleton import VirtualExoskeleton
 from firmware_sim.plant import Plant
 
@@ -97,7 +98,7 @@ def bench_exo(config: str, cycles: int) -> list[float]:
     """Seconds per firmware cycle (frames in -> frames out) of the virtual exoskeleton."""
     cfg = load_config(config)
     codec = Codec.load(cfg.bus.dbc)
-    exo = VirtualExoskeleton(None, codec, cfg, clock="lockstep")
+    exo = VirtualExoskeleton(None, codec, exoskeleton_spec(cfg), clock="lockstep")
     nodes = cfg.robot.node_ids
     ready = TorqueCommand(0, tuple(TorqueSetpoint(nd, 0.0, ControlWord.READY) for nd in nodes))
     exo.process(codec.encode(ready)[0])
@@ -148,7 +149,7 @@ def bench_exo_without_codec(config: str, cycles: int) -> list[float]:
     for cmd, sync in frames:
         fake.decoded[id(cmd)] = codec.decode(cmd)
         fake.decoded[id(sync)] = codec.decode(sync)
-    exo = VirtualExoskeleton(None, fake, cfg)  # type: ignore[arg-type]
+    exo = VirtualExoskeleton(None, fake, exoskeleton_spec(cfg))  # type: ignore[arg-type]
     ready = codec.encode(
         TorqueCommand(0, tuple(TorqueSetpoint(nd, 0.0, ControlWord.READY) for nd in nodes))
     )[0]

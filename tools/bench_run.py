@@ -66,9 +66,10 @@ import can
 from exo_hil.can.codec import Codec
 from exo_hil.config import load_config
 from exo_hil.config.schema import Config
+from exo_hil.profiles.exo_master import DriveMaster
 from exo_hil.runtime.clock import RealtimeClock, make_clock, realtime_os
 from exo_hil.runtime.controllers import build_controller
-from exo_hil.runtime.master import DriveMaster
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.recorder import SessionRecorder
 from exo_hil.runtime.runner import RunOptions, run_session
 from exo_hil.runtime.session import Session, SessionResult
@@ -82,7 +83,9 @@ def naive_session(cfg: Config, log: Path) -> SessionResult:
     channel = f"bench-{os.getpid()}"
     bus_master = can.Bus(interface="virtual", channel=channel, protocol=can.CanProtocol.CAN_FD)
     bus_drives = can.Bus(interface="virtual", channel=channel, protocol=can.CanProtocol.CAN_FD)
-    exo = VirtualExoskeleton(bus_drives, codec, cfg, clock="lockstep", seed=cfg.session.seed)
+    exo = VirtualExoskeleton(
+        bus_drives, codec, exoskeleton_spec(cfg), clock="lockstep", seed=cfg.session.seed
+    )
     recorder = SessionRecorder(log, cfg.robot.joints)
     master = DriveMaster(bus_master, codec, cfg.robot.node_ids, listener=recorder, service=exo.poll)
     session = Session(

@@ -188,7 +188,7 @@ def command(
     codec = Codec.load(cfg.bus.dbc)
     drives = drive_profile(cfg)
     for name in (
-        "exo_hil.runtime.master",
+        "exo_hil.profiles.exo_master",
         "exo_hil.profiles.cia402_master",
         "exo_hil.profiles.moteus_master",
     ):

@@ -74,6 +74,7 @@ def serve(
     from exo_hil.keys import installation_key
     from exo_hil.profiles import drive_profile
     from exo_hil.runtime.clock import realtime_os, wait_spin
+    from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
     from firmware_sim.profiles import virtual_exoskeleton
 
     cfg = load_config(
@@ -99,7 +100,7 @@ def serve(
     try:
         exo = virtual_exoskeleton(
             bus,
-            cfg,
+            exoskeleton_spec(cfg),
             codec=codec,
             clock=clock or cfg.timing.clock,
             seed=cfg.session.seed,

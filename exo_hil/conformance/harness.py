@@ -1,6 +1,6 @@
 """The test master: paced SYNCs, commands, parameters and raw frames on one bus.
 
-It reuses :class:`~exo_hil.runtime.master.DriveMaster` for the protocol and adds
+It reuses :class:`~exo_hil.profiles.exo_master.DriveMaster` for the protocol and adds
 what a conformance suite needs: its own pacing (SYNC every period, so lockstep and
 realtime drives both work), a cycle index and a wall-clock stamp for every SYNC
 (drive time is ``cycles · T`` on lockstep drives), parameter writes, raw frame
@@ -36,7 +36,7 @@ from exo_hil.can.messages import (
 )
 from exo_hil.errors import ExoHilError, FrameError
 from exo_hil.profiles import cia402_frames
-from exo_hil.runtime.master import DriveMaster
+from exo_hil.profiles.exo_master import DriveMaster
 
 if TYPE_CHECKING:
     from exo_hil.profiles import DriveProfile

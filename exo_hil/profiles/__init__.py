@@ -16,7 +16,7 @@ The session, controller, recorder and conformance suite see only :class:`MasterP
 ==========  ===========================================  ==========================
 profile     protocol                                     module
 ==========  ===========================================  ==========================
-``exo``     exo-hil's own (``dbc/exo.dbc``, E2E-protected)  :mod:`exo_hil.runtime.master`
+``exo``     exo-hil's own (``dbc/exo.dbc``, E2E-protected)  :mod:`exo_hil.profiles.exo_master`
 ``cia402``  CANopen CiA 301 / CiA 402, classic CAN         :mod:`.cia402_master`
 ``moteus``  mjbots moteus register protocol, CAN FD        :mod:`.moteus_master`
 ==========  ===========================================  ==========================
@@ -62,7 +62,7 @@ class MasterPort(Protocol):
     the session logs it once and skips the check.
     """
 
-    counters: Any  #: a :class:`~exo_hil.runtime.master.MasterCounters`
+    counters: Any  #: a :class:`~exo_hil.profiles.exo_master.MasterCounters`
     statuses: list[DriveStatus | None]
     interrupted: bool
 
@@ -148,6 +148,18 @@ class DriveProfile(abc.ABC):
         :class:`~exo_hil.can.messages.TorqueCommand` / ``DriveStatus``)."""
 
 
+def status_lsb(codec: Any, node: int, signal: str) -> float:
+    """The resolution of ``signal`` in ``node``'s DriveStatus frame (its DBC scale); a
+    drive profile's log codec (:meth:`exo_hil.profiles.DriveProfile.log_codec`, no DBC
+    of DriveStatus frames) says it itself (``status_lsb``)."""
+    own = getattr(codec, "status_lsb", None)
+    if own is not None:
+        return float(own(node, signal))
+    frame_id = codec.frame_id(DriveStatus, node)
+    message = codec.database.get_message_by_frame_id(frame_id)
+    return float(abs(message.get_signal_by_name(signal).scale))
+
+
 def drive_profile(cfg: Config, name: str | None = None) -> DriveProfile:
     """The profile ``name`` (default ``cfg.drives.profile``) for ``cfg``."""
     name = name or cfg.drives.profile
@@ -173,4 +185,5 @@ __all__ = [
     "DriveProfile",
     "MasterPort",
     "drive_profile",
+    "status_lsb",
 ]

@@ -1,6 +1,6 @@
 """The drive master of the ``cia402`` profile: CANopen CiA 301 / CiA 402 on classic CAN.
 
-It offers the session what :class:`~exo_hil.runtime.master.DriveMaster` offers
+It offers the session what :class:`~exo_hil.profiles.exo_master.DriveMaster` offers
 (SYNC, torque commands with the reduced control words, statuses, parameter reads,
 the e-stop), spoken as CANopen (:mod:`exo_hil.profiles.cia402_frames`):
 
@@ -71,8 +71,8 @@ from exo_hil.profiles.cia402_od import (
     Scaling,
     load_od,
 )
+from exo_hil.profiles.exo_master import MasterCounters
 from exo_hil.profiles.polling import PollingMaster
-from exo_hil.runtime.master import MasterCounters
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +120,7 @@ class Cia402Master(PollingMaster):
     eds
         The EDS the drives are described by (and the DBC generated from).
     listener, service, monotonic
-        As for :class:`~exo_hil.runtime.master.DriveMaster`.
+        As for :class:`~exo_hil.profiles.exo_master.DriveMaster`.
     """
 
     unsupported_checks: ClassVar[Mapping[str, str]] = UNSUPPORTED_CHECKS

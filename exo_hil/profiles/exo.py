@@ -1,5 +1,7 @@
 """The ``exo`` profile: exo-hil's own protocol (``dbc/exo.dbc``), a thin adapter around
-:class:`~exo_hil.runtime.master.DriveMaster` and the drive firmware as they are."""
+:class:`~exo_hil.profiles.exo_master.DriveMaster` and the drive firmware as they are, and
+the check that the configured torque limits fit its command frames
+(:func:`check_limits_fit`)."""
 
 from __future__ import annotations
 
@@ -11,7 +13,30 @@ import can
 
 from exo_hil.can.busload import BusLoadReport, analyze_schedule
 from exo_hil.can.codec import Codec
+from exo_hil.can.errors import EncodeError
+from exo_hil.can.lint import require_clean
+from exo_hil.config.schema import Config
+from exo_hil.errors import ConfigRangeError
 from exo_hil.profiles import DriveProfile, MasterPort
+
+
+def check_limits_fit(cfg: Config, codec: Codec) -> None:
+    """Refuse a DBC with a lint error, and torque limits that its command frames
+    cannot carry: a setpoint outside its signal's range would fail to encode
+    mid-session (a safe stop) instead of being refused before the drives are enabled."""
+    require_clean(codec.database, codec.source)
+    for i, node in enumerate(cfg.robot.node_ids):
+        try:
+            signal, lo, hi = codec.torque_range(node)
+        except EncodeError as err:
+            raise ConfigRangeError(f"[robot] node_ids: {err}") from err
+        low, high = cfg.limits.torque_min_nm[i], cfg.limits.torque_max_nm[i]
+        if low < lo or high > hi:
+            raise ConfigRangeError(
+                f"[limits] torque_min_nm/torque_max_nm: joint {i + 1} ({cfg.robot.joints[i]})"
+                f" allows [{low:g}, {high:g}] N·m, but {signal} of DBC {cfg.bus.dbc}"
+                f" carries only [{lo:g}, {hi:g}] N·m"
+            )
 
 
 class ExoProfile(DriveProfile):
@@ -26,8 +51,6 @@ class ExoProfile(DriveProfile):
         self.is_fd = self.codec.is_fd  # type: ignore[misc]
 
     def check(self) -> BusLoadReport:
-        from exo_hil.runtime.runner import check_limits_fit
-
         cfg = self.cfg
         check_limits_fit(cfg, self.codec)
         load = self.schedule(1.0 / cfg.timing.period_s, cfg.robot.node_ids, cfg.bus.load_budget)
@@ -56,7 +79,7 @@ class ExoProfile(DriveProfile):
         service: Callable[[], object] | None = None,
         key: bytes | None = None,
     ) -> MasterPort:
-        from exo_hil.runtime.master import DriveMaster
+        from exo_hil.profiles.exo_master import DriveMaster
 
         return DriveMaster(
             bus,

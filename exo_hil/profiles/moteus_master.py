@@ -1,6 +1,6 @@
 """The drive master of the ``moteus`` profile: the mjbots register protocol on CAN FD.
 
-It offers the session what :class:`~exo_hil.runtime.master.DriveMaster` offers, in
+It offers the session what :class:`~exo_hil.profiles.exo_master.DriveMaster` offers, in
 the moteus protocol's fixed layouts (:mod:`exo_hil.profiles.moteus_frames`):
 
 - **torque commands** (:meth:`MoteusMaster.send_torques`): mode POSITION with a NaN
@@ -52,9 +52,9 @@ from exo_hil.errors import (
     StatusTimeoutError,
 )
 from exo_hil.profiles import moteus_frames as m
+from exo_hil.profiles.exo_master import MasterCounters
 from exo_hil.profiles.moteus_frames import INT32, Mode, Register
 from exo_hil.profiles.polling import PollingMaster
-from exo_hil.runtime.master import MasterCounters
 
 log = logging.getLogger(__name__)
 TAU = 2.0 * math.pi

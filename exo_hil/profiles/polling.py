@@ -33,7 +33,17 @@ class PollingMaster:
             frame = self.bus.recv(timeout=0.0)
         return handled
 
-    def _wait(self, done: Callable[[], bool], timeout_s: float, *, abortable: bool = False) -> bool:
+    def _wait(
+        self,
+        done: Callable[[], bool],
+        timeout_s: float,
+        step_s: float = 0.002,
+        *,
+        abortable: bool = False,
+    ) -> bool:
+        """Poll until ``done()`` or the timeout (``step_s``: the longest wait between
+        checks); an ``abortable`` wait (for drives not yet enabled) ends at once with
+        SessionInterrupted when :attr:`interrupted` is set (a signal handler set it)."""
         deadline = self._now() + timeout_s
         while not done():
             if abortable and self.interrupted:
@@ -45,7 +55,7 @@ class PollingMaster:
                 self.service()
                 self.poll(0.0)
                 if not done():
-                    time.sleep(min(0.002, remaining) / 10)
+                    time.sleep(min(step_s, remaining) / 10)
             else:
-                self.poll(min(0.002, remaining))
+                self.poll(min(step_s, remaining))
         return True

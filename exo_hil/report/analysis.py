@@ -32,9 +32,10 @@ from exo_hil.log import drives as drives_channel
 from exo_hil.log import events as events_channel
 from exo_hil.log.file import SessionLog
 from exo_hil.metrics import Chatter, chatter, rms_error
+from exo_hil.profiles import status_lsb
 from exo_hil.report.frames import frame_audit
 from exo_hil.report.series import Series, read_series
-from exo_hil.runtime.monitor import range_checked, status_lsb
+from exo_hil.runtime.monitor import range_checked
 
 FloatArray = NDArray[np.float64]
 

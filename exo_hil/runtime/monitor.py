@@ -48,6 +48,7 @@ from exo_hil.errors import (
     SecondMasterError,
     SessionError,
 )
+from exo_hil.profiles import status_lsb
 
 #: how long a session listens, silent, for another drive master before it starts
 LISTEN_S = 0.1
@@ -61,18 +62,6 @@ def range_checked(cfg: Config) -> bool:
     ``auto`` with the realistic plant; the paper's joints are continuous)."""
     mode = cfg.drives.range_check
     return mode == "on" or (mode == "auto" and cfg.plant.model == "realistic")
-
-
-def status_lsb(codec: Codec, node: int, signal: str) -> float:
-    """The resolution of ``signal`` in ``node``'s DriveStatus frame (its DBC scale); a
-    drive profile's log codec (:meth:`exo_hil.profiles.DriveProfile.log_codec`, no DBC
-    of DriveStatus frames) says it itself (``status_lsb``)."""
-    own = getattr(codec, "status_lsb", None)
-    if own is not None:
-        return float(own(node, signal))
-    frame_id = codec.frame_id(DriveStatus, node)
-    message = codec.database.get_message_by_frame_id(frame_id)
-    return float(abs(message.get_signal_by_name(signal).scale))
 
 
 class ReportCheck:

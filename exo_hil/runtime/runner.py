@@ -25,13 +25,11 @@ import can
 
 from exo_hil.can.batch import set_spin
 from exo_hil.can.codec import Codec
-from exo_hil.can.errors import EncodeError, FrameError
-from exo_hil.can.lint import require_clean
+from exo_hil.can.errors import FrameError
 from exo_hil.config import config_to_dict, dump_toml
 from exo_hil.config.schema import Config
 from exo_hil.errors import (
     ConfigError,
-    ConfigRangeError,
     ExoHilError,
     SecondMasterError,
     SessionError,
@@ -300,25 +298,6 @@ def lockstep_cores(cfg: Config, peer: _Peer | None) -> contextlib.AbstractContex
     return pin_lockstep(peer.proc.pid, t.lockstep_cores)
 
 
-def check_limits_fit(cfg: Config, codec: Codec) -> None:
-    """Refuse a DBC with a lint error, and torque limits that its command frames
-    cannot carry: a setpoint outside its signal's range would fail to encode
-    mid-session (a safe stop) instead of being refused before the drives are enabled."""
-    require_clean(codec.database, codec.source)
-    for i, node in enumerate(cfg.robot.node_ids):
-        try:
-            signal, lo, hi = codec.torque_range(node)
-        except EncodeError as err:
-            raise ConfigRangeError(f"[robot] node_ids: {err}") from err
-        low, high = cfg.limits.torque_min_nm[i], cfg.limits.torque_max_nm[i]
-        if low < lo or high > hi:
-            raise ConfigRangeError(
-                f"[limits] torque_min_nm/torque_max_nm: joint {i + 1} ({cfg.robot.joints[i]})"
-                f" allows [{low:g}, {high:g}] N·m, but {signal} of DBC {cfg.bus.dbc}"
-                f" carries only [{lo:g}, {hi:g}] N·m"
-            )
-
-
 def _attach(
     recorder: SessionRecorder | NullRecorder,
     cfg: Config,
@@ -331,9 +310,10 @@ def _attach(
     for name, body in files.items():  # the profile's DBC (and EDS)
         recorder.add_attachment(name, "text/plain", body.encode())
     try:
+        from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
         from firmware_sim.models import urdf_text
 
-        urdf = urdf_text(cfg)
+        urdf = urdf_text(exoskeleton_spec(cfg))
         recorder.add_attachment(f"exo{cfg.robot.n}.urdf", "application/xml", urdf.encode())
         recorder.robot_description(display_urdf(urdf))
     except (ImportError, ExoHilError) as err:  # the log stays usable without the model
@@ -370,6 +350,7 @@ def run_session(
         busy: str | None = None  #: why the bus is another session's (no drives spawned)
         heard: list[can.Message] = []  #: the other session's frames that said so
         if opts.sim == "inprocess":
+            from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
             from exo_hil.runtime.loopback import loopback_pair
             from firmware_sim.profiles import virtual_exoskeleton
 
@@ -378,7 +359,7 @@ def run_session(
             stack.callback(bus_master.shutdown)
             exo = virtual_exoskeleton(
                 bus_drives,
-                cfg,
+                exoskeleton_spec(cfg),
                 codec=getattr(profile, "codec", None),  # exo's, loaded once
                 key=key,
                 clock="lockstep",

@@ -47,7 +47,6 @@ from exo_hil.can.messages import (
     ParamStatus,
     TorqueSetpoint,
 )
-from exo_hil.config.schema import Config
 from exo_hil.profiles import cia402_frames as f
 from exo_hil.profiles.cia402_od import (
     CONSUMER_HEARTBEAT,
@@ -63,6 +62,7 @@ from exo_hil.profiles.cia402_od import (
 from firmware_sim.defects import Defect
 from firmware_sim.drive import Drive, StatusWindow
 from firmware_sim.exoskeleton import VirtualExoskeleton
+from firmware_sim.spec import ExoskeletonSpec
 
 _log = logging.getLogger(__name__)
 _TRACE = 5
@@ -154,7 +154,7 @@ class Cia402Exoskeleton(VirtualExoskeleton):
     def __init__(
         self,
         bus: can.BusABC | None,
-        cfg: Config,
+        spec: ExoskeletonSpec,
         *,
         clock: str = "lockstep",
         seed: int = 0,
@@ -163,13 +163,13 @@ class Cia402Exoskeleton(VirtualExoskeleton):
         time_source: Callable[[], float] | None = None,
         eds: str = "cia402.eds",
     ) -> None:
-        self.nodes = {node: Cia402Node(node, load_od(node, eds)) for node in cfg.robot.node_ids}
+        self.nodes = {node: Cia402Node(node, load_od(node, eds)) for node in spec.node_ids}
         kwargs: dict[str, Any] = {} if time_source is None else {"time_source": time_source}
         # the exo codec only sizes the base class's bookkeeping: no exo frame is used
         super().__init__(
             bus,
             Codec.load("exo_classic.dbc"),
-            cfg,
+            spec,
             clock=clock,
             seed=seed,
             defects=defects,

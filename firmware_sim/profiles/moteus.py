@@ -48,12 +48,12 @@ from exo_hil.can.messages import (
     Param,
     TorqueSetpoint,
 )
-from exo_hil.config.schema import Config
 from exo_hil.profiles import moteus_frames as m
 from exo_hil.profiles.moteus_frames import Mode, Register
 from firmware_sim.defects import Defect
 from firmware_sim.drive import Drive, StatusWindow
 from firmware_sim.exoskeleton import VirtualExoskeleton
+from firmware_sim.spec import ExoskeletonSpec
 
 _log = logging.getLogger(__name__)
 TAU = 2.0 * math.pi
@@ -104,7 +104,7 @@ class MoteusExoskeleton(VirtualExoskeleton):
     def __init__(
         self,
         bus: can.BusABC | None,
-        cfg: Config,
+        spec: ExoskeletonSpec,
         *,
         clock: str = "lockstep",
         seed: int = 0,
@@ -112,13 +112,13 @@ class MoteusExoskeleton(VirtualExoskeleton):
         environ: Mapping[str, str] | None = None,
         time_source: Callable[[], float] | None = None,
     ) -> None:
-        self.nodes = {node: MoteusNode(node) for node in cfg.robot.node_ids}
+        self.nodes = {node: MoteusNode(node) for node in spec.node_ids}
         self._answered: set[int] = set()  # drives whose state was queried this cycle
         kwargs: dict[str, Any] = {} if time_source is None else {"time_source": time_source}
         super().__init__(
             bus,
             Codec.load("exo.dbc"),  # sizes the base class's bookkeeping only
-            cfg,
+            spec,
             clock=clock,
             seed=seed,
             defects=defects,

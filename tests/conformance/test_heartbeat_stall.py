@@ -19,6 +19,7 @@ from exo_hil.config import load_config
 from exo_hil.conformance import Harness, Status, run_suite
 from exo_hil.conformance.checks_static import _next_to_stalls
 from exo_hil.keys import installation_key
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.loopback import loopback_pair
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
@@ -39,7 +40,7 @@ def _stalling_harness(stall_at: Callable[[Harness], bool]) -> tuple[Harness, lis
     codec = Codec.load(cfg.bus.dbc)
     a, b = loopback_pair("hb-stall", fd=codec.is_fd)
     key = installation_key(create=True)
-    exo = VirtualExoskeleton(b, codec, cfg, key=key)
+    exo = VirtualExoskeleton(b, codec, exoskeleton_spec(cfg), key=key)
     h = Harness(
         a, codec, cfg.robot.node_ids, period_s=cfg.timing.period_s, pace=False,
         service=exo.poll, key=key,

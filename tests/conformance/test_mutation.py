@@ -22,6 +22,7 @@ from exo_hil.config import load_config
 from exo_hil.conformance import CATALOG, Harness, Status, SuiteResult, run_suite
 from exo_hil.conformance.procs import exo_hil_cmd, short_vbus_dir, spawn, stop
 from exo_hil.keys import installation_key
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.loopback import loopback_pair
 from firmware_sim.defects import DEFECT_NAMES
 from firmware_sim.exoskeleton import VirtualExoskeleton
@@ -62,7 +63,7 @@ def run_inprocess(defect: str | None) -> SuiteResult:
     exo = VirtualExoskeleton(
         b,
         codec,
-        cfg,
+        exoskeleton_spec(cfg),
         defects=[defect] if defect else [],
         environ={"EXOHIL_ALLOW_DEFECTS": "1"},
         key=key,

@@ -39,6 +39,7 @@ from exo_hil.can.messages import (
 from exo_hil.config import Config, load_config
 from exo_hil.conformance.procs import short_vbus_dir
 from exo_hil.keys import installation_key
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.runner import RunOptions, run_session
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
@@ -80,7 +81,11 @@ class Drives:
         self.codec = Codec.load(cfg.bus.dbc)
         self.bus = open_bus(cfg.bus.channel, "exovcan", fd=True)
         self.exo = VirtualExoskeleton(
-            self.bus, self.codec, cfg, clock=clock, key=installation_key(create=True)
+            self.bus,
+            self.codec,
+            exoskeleton_spec(cfg),
+            clock=clock,
+            key=installation_key(create=True),
         )
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self.exo.run, args=(self.stop,), daemon=True)

@@ -33,6 +33,7 @@ from exo_hil.can.messages import (
     TorqueSetpoint,
 )
 from exo_hil.can.secoc import Sealer
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from firmware_sim.defects import DEFECT_NAMES
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
@@ -53,7 +54,12 @@ class Probe:
         self.codec = codec
         env = {"EXOHIL_ALLOW_DEFECTS": "1"}
         self.exo = VirtualExoskeleton(
-            None, codec, make_config(), defects=[defect] if defect else [], environ=env, key=KEY
+            None,
+            codec,
+            exoskeleton_spec(make_config()),
+            defects=[defect] if defect else [],
+            environ=env,
+            key=KEY,
         )
         self.sealer = Sealer(codec, KEY)
         self.ctr = 0

@@ -25,6 +25,7 @@ from exo_hil.can.messages import (
     TorqueSetpoint,
 )
 from exo_hil.errors import FirmwareError
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
 from .conftest import Master, make_config
@@ -56,7 +57,7 @@ def cycle(master: Master, exo: VirtualExoskeleton, control=CW.ENABLE, torque=0.0
 def rig(vbus_pair, codec: Codec):  # type: ignore[no-untyped-def]
     mbus, ebus = vbus_pair
     master = Master(mbus, codec, NODES)
-    exo = VirtualExoskeleton(ebus, codec, make_config(), seed=1)
+    exo = VirtualExoskeleton(ebus, codec, exoskeleton_spec(make_config()), seed=1)
     yield master, exo
     exo.close()
 
@@ -173,7 +174,7 @@ def test_estop_stops_every_drive_within_one_cycle(rig) -> None:  # type: ignore[
 
 
 def _run(codec: Codec, cfg, seed: int, cycles: int = 300) -> list[bytes]:  # type: ignore[no-untyped-def]
-    exo = VirtualExoskeleton(None, codec, cfg, seed=seed)
+    exo = VirtualExoskeleton(None, codec, exoskeleton_spec(cfg), seed=seed)
     out: list[bytes] = []
     try:
         exo.process(
@@ -216,7 +217,7 @@ def test_payload_acts_from_start_time(codec: Codec) -> None:
     )
 
     def traj(cfg):  # type: ignore[no-untyped-def]
-        exo = VirtualExoskeleton(None, codec, cfg)
+        exo = VirtualExoskeleton(None, codec, exoskeleton_spec(cfg))
         qs = []
         try:
             for k in range(100):
@@ -241,7 +242,7 @@ def test_apply_at_timing(codec: Codec, apply_at: str) -> None:
             "drives.friction_coulomb_nm": 0.0,
         }
     )
-    exo = VirtualExoskeleton(None, codec, cfg)
+    exo = VirtualExoskeleton(None, codec, exoskeleton_spec(cfg))
     try:
 
         def frames(msg):  # type: ignore[no-untyped-def]
@@ -268,10 +269,16 @@ def test_apply_at_timing(codec: Codec, apply_at: str) -> None:
 
 def test_defects_refused_without_env(codec: Codec) -> None:
     with pytest.raises(FirmwareError, match="EXOHIL_ALLOW_DEFECTS"):
-        VirtualExoskeleton(None, codec, make_config(), defects=["watchdog_off"], environ={})
+        VirtualExoskeleton(
+            None, codec, exoskeleton_spec(make_config()), defects=["watchdog_off"], environ={}
+        )
     with pytest.raises(FirmwareError, match="unknown defect"):
         VirtualExoskeleton(
-            None, codec, make_config(), defects=["bogus"], environ={"EXOHIL_ALLOW_DEFECTS": "1"}
+            None,
+            codec,
+            exoskeleton_spec(make_config()),
+            defects=["bogus"],
+            environ={"EXOHIL_ALLOW_DEFECTS": "1"},
         )
 
 
@@ -282,7 +289,7 @@ def test_defect_visible_in_heartbeat_and_param(vbus_pair, codec: Codec, caplog) 
         exo = VirtualExoskeleton(
             ebus,
             codec,
-            make_config(),
+            exoskeleton_spec(make_config()),
             defects=["estop_ignored"],
             environ={"EXOHIL_ALLOW_DEFECTS": "1"},
         )
@@ -302,7 +309,7 @@ def test_e2e_check_off_defect_applies_corrupt_frames(codec: Codec) -> None:
     exo = VirtualExoskeleton(
         None,
         codec,
-        make_config(**{"drives.rate_limit_nm_s": 1e4}),
+        exoskeleton_spec(make_config(**{"drives.rate_limit_nm_s": 1e4})),
         defects=["e2e_check_off"],
         environ={"EXOHIL_ALLOW_DEFECTS": "1"},
     )
@@ -338,7 +345,7 @@ def test_realistic_model_end_stops_and_range_check(codec: Codec) -> None:
             "drives.rate_limit_nm_s": 1e3,
         }
     )
-    exo = VirtualExoskeleton(None, codec, cfg)
+    exo = VirtualExoskeleton(None, codec, exoskeleton_spec(cfg))
     try:
         exo.process(
             codec.encode(TorqueCommand(0, tuple(TorqueSetpoint(n, 0.0, CW.READY) for n in NODES)))[
@@ -359,7 +366,9 @@ def test_realistic_model_end_stops_and_range_check(codec: Codec) -> None:
 
 def test_classic_can_profile() -> None:
     codec = Codec.load("exo_classic.dbc")
-    exo = VirtualExoskeleton(None, codec, make_config(**{"bus.dbc": "exo_classic.dbc"}))
+    exo = VirtualExoskeleton(
+        None, codec, exoskeleton_spec(make_config(**{"bus.dbc": "exo_classic.dbc"}))
+    )
 
     def send(msg):  # type: ignore[no-untyped-def]
         out = []

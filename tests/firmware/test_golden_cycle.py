@@ -45,6 +45,7 @@ from exo_hil.can.messages import (
     TorqueSetpoint,
 )
 from exo_hil.config import Config, load_config
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
 CYCLES = 2000
@@ -135,7 +136,7 @@ def run_case(name: str, cycles: int = CYCLES) -> tuple[str, list[str], list[str]
     exo = VirtualExoskeleton(
         None,
         codec,
-        cfg,
+        exoskeleton_spec(cfg),
         clock=clock,
         seed=11,
         defects=defects,

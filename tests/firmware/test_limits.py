@@ -19,6 +19,7 @@ from exo_hil.can.codec import Codec
 from exo_hil.config import load_config
 from exo_hil.conformance import Harness, Status, run_suite
 from exo_hil.keys import installation_key
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.loopback import loopback_pair
 from firmware_sim import limits
 from firmware_sim.exoskeleton import VirtualExoskeleton
@@ -116,7 +117,7 @@ def _slew_failures() -> set[str]:
     codec = Codec.load(cfg.bus.dbc)
     a, b = loopback_pair("clamp-mutation", fd=codec.is_fd)
     key = installation_key(create=True)
-    exo = VirtualExoskeleton(b, codec, cfg, key=key)
+    exo = VirtualExoskeleton(b, codec, exoskeleton_spec(cfg), key=key)
     try:
         h = Harness(
             a,

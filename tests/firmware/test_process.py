@@ -31,6 +31,7 @@ from exo_hil.can.messages import (
 )
 from exo_hil.config.schema import Config
 from exo_hil.keys import installation_key
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
 from .conftest import Master, make_config
@@ -108,7 +109,7 @@ def test_exovcan_in_process(vdir: Path, codec: Codec) -> None:
     ebus = open_bus("fw", "exovcan", fd=True)
     try:
         master = Master(mbus, codec, NODES)
-        exo = VirtualExoskeleton(ebus, codec, make_config(), seed=2)
+        exo = VirtualExoskeleton(ebus, codec, exoskeleton_spec(make_config()), seed=2)
         try:
 
             def step() -> None:
@@ -195,7 +196,7 @@ def _rig(
     fake = FakeClock()
     try:
         exo = VirtualExoskeleton(
-            buses[1], codec, cfg or make_config(), clock=clock, time_source=fake
+            buses[1], codec, exoskeleton_spec(cfg or make_config()), clock=clock, time_source=fake
         )
         try:
             yield Master(buses[0], codec, NODES), exo, fake, buses[2]

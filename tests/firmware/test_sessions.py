@@ -24,8 +24,9 @@ from exo_hil.can.messages import (
     StopReason,
 )
 from exo_hil.errors import SessionRefusedError
+from exo_hil.profiles.exo_master import DriveMaster
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.loopback import loopback_pair
-from exo_hil.runtime.master import DriveMaster
 from firmware_sim.exoskeleton import VirtualExoskeleton
 
 from .conftest import make_config
@@ -38,7 +39,7 @@ class Bench:
     def __init__(self, codec: Codec, key: bytes | None = KEY) -> None:
         self.codec = codec
         self.a, self.b = loopback_pair("sessions", fd=codec.is_fd)
-        self.exo = VirtualExoskeleton(self.b, codec, make_config(), key=key)
+        self.exo = VirtualExoskeleton(self.b, codec, exoskeleton_spec(make_config()), key=key)
 
     def master(self, key: bytes | None = KEY, codec: Codec | None = None) -> DriveMaster:
         return DriveMaster(self.a, codec or self.codec, NODES, service=self.exo.poll, key=key)

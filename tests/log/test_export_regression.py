@@ -13,8 +13,8 @@ from click.testing import CliRunner
 
 from exo_hil.cli.main import cli
 from exo_hil.config import load_config
-from exo_hil.runtime import master as master_module
-from exo_hil.runtime.master import DriveMaster
+from exo_hil.profiles import exo_master as master_module
+from exo_hil.profiles.exo_master import DriveMaster
 from exo_hil.runtime.runner import RunOptions, run_session
 
 

@@ -16,6 +16,7 @@ from exo_hil.config import load_config
 from exo_hil.conformance import Harness, Status, SuiteResult, run_suite
 from exo_hil.conformance.checks_e2e import E2E_CHECKS
 from exo_hil.profiles import AUTH_CHECK_IDS, drive_profile
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.loopback import loopback_pair
 from firmware_sim.defects import DEFECT_NAMES
 from firmware_sim.profiles.cia402 import Cia402Exoskeleton
@@ -41,7 +42,10 @@ def run_inprocess(defect: str | None) -> SuiteResult:
     cfg = load_config("cia402", overrides=OVERRIDES, environ={})
     a, b = loopback_pair("cia402-mutation", fd=False)
     exo = Cia402Exoskeleton(
-        b, cfg, defects=[defect] if defect else [], environ={"EXOHIL_ALLOW_DEFECTS": "1"}
+        b,
+        exoskeleton_spec(cfg),
+        defects=[defect] if defect else [],
+        environ={"EXOHIL_ALLOW_DEFECTS": "1"},
     )
     try:
         h = Harness(

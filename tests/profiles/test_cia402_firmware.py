@@ -10,6 +10,7 @@ import pytest
 
 from exo_hil.config import load_config
 from exo_hil.profiles import cia402_frames as f
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from firmware_sim.profiles.cia402 import Cia402Exoskeleton
 
 NODES = (1, 2, 3, 4, 5)
@@ -21,7 +22,7 @@ class Rig:
     def __init__(self, defects: Iterable[str] = (), monkeypatch: pytest.MonkeyPatch | None = None):
         cfg = load_config("cia402", overrides={"timing.duration_s": 1.0})
         env = {"EXOHIL_ALLOW_DEFECTS": "1"} if defects else {}
-        self.exo = Cia402Exoskeleton(None, cfg, defects=defects, environ=env)
+        self.exo = Cia402Exoskeleton(None, exoskeleton_spec(cfg), defects=defects, environ=env)
         self.out: list[can.Message] = []
 
     def send(self, *frames: can.Message) -> list[can.Message]:

@@ -24,6 +24,7 @@ from exo_hil.profiles import drive_profile
 from exo_hil.profiles import moteus_frames as m
 from exo_hil.profiles.moteus_dbc import dbc_text
 from exo_hil.profiles.moteus_frames import INT8, INT16, INT32, Mode, Register
+from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.loopback import loopback_pair
 from firmware_sim.defects import DEFECT_NAMES
 from firmware_sim.profiles.moteus import MoteusExoskeleton
@@ -127,7 +128,7 @@ def test_bus_load_says_what_fits() -> None:
 # ----------------------------------------------------------------- virtual drives
 def _rig() -> MoteusExoskeleton:
     cfg = load_config("moteus", overrides={"timing.duration_s": 1.0})
-    return MoteusExoskeleton(None, cfg)
+    return MoteusExoskeleton(None, exoskeleton_spec(cfg))
 
 
 def _reply(frames: list) -> dict[int, float]:  # type: ignore[type-arg]
@@ -175,7 +176,10 @@ def _suite(defect: str | None) -> SuiteResult:
     cfg = load_config("moteus", environ={})
     a, b = loopback_pair("moteus-mutation", fd=True)
     exo = MoteusExoskeleton(
-        b, cfg, defects=[defect] if defect else [], environ={"EXOHIL_ALLOW_DEFECTS": "1"}
+        b,
+        exoskeleton_spec(cfg),
+        defects=[defect] if defect else [],
+        environ={"EXOHIL_ALLOW_DEFECTS": "1"},
     )
     try:
         h = Harness(a, Codec.load(cfg.bus.dbc), cfg.robot.node_ids, period_s=cfg.timing.period_s,

@@ -17,10 +17,10 @@ from exo_hil.can.codec import Codec
 from exo_hil.can.messages import DriveState, DriveStatus, FaultBits
 from exo_hil.config import load_config
 from exo_hil.errors import DriveReportError
-from exo_hil.profiles import drive_profile
+from exo_hil.profiles import drive_profile, status_lsb
+from exo_hil.profiles.exo_master import DriveMaster
 from exo_hil.runtime.loopback import loopback_pair
-from exo_hil.runtime.master import DriveMaster
-from exo_hil.runtime.monitor import ReportCheck, status_lsb
+from exo_hil.runtime.monitor import ReportCheck
 from exo_hil.runtime.runner import RunOptions, run_session
 from exo_hil.runtime.session import MASTER_CHECKS, unsupported_checks
 

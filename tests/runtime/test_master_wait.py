@@ -10,7 +10,7 @@ import pytest
 
 from exo_hil.can.codec import Codec
 from exo_hil.errors import SessionInterrupted
-from exo_hil.runtime.master import DriveMaster
+from exo_hil.profiles.exo_master import DriveMaster
 
 
 def test_an_interrupt_ends_the_wait_for_drives() -> None:

@@ -9,7 +9,8 @@ import pytest
 from exo_hil.can.codec import Codec
 from exo_hil.config import load_config
 from exo_hil.errors import ConfigRangeError, DbcError
-from exo_hil.runtime.runner import RunOptions, check_limits_fit, run_session
+from exo_hil.profiles.exo import check_limits_fit
+from exo_hil.runtime.runner import RunOptions, run_session
 
 
 def test_limits_beyond_the_command_signal_are_refused() -> None:

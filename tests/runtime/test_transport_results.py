@@ -97,7 +97,7 @@ def test_in_process_results_are_the_same_in_batches_and_frame_by_frame(
 
         return plain_io(Plain())  # type: ignore[arg-type]
 
-    import exo_hil.runtime.master as master_mod
+    import exo_hil.profiles.exo_master as master_mod
     import firmware_sim.exoskeleton as exo_mod
 
     monkeypatch.setattr(master_mod, "batch_io", frame_by_frame)
