@@ -31,10 +31,11 @@ One implementation: the state lives in an :class:`~exo_hil.control.
 mfacc_workspace.MFACCWorkspace` and every step runs the in-place kernels of
 :mod:`~exo_hil.control.mfacc_kernels`. The checked step (:meth:`FFDLMFACC.step` when
 no hot step applies) validates its inputs and handles every backend and empty boxes;
-the hot steps of that module run the same kernels without the checks, for the box
-problem (with or without a delay) and for the envelope without a delay.
-:attr:`FFDLMFACC.last` and :meth:`FFDLMFACC.info` come from
-:class:`~exo_hil.control.mfacc_report.MFACCReport`.
+the hot steps (:mod:`~exo_hil.control.mfacc_hot`) run the same kernels without the
+checks, for the box problem (with or without a delay) and for the envelope without a
+delay. The options beyond the paper and the backend choice are checked in
+:mod:`~exo_hil.control.mfacc_options`; :attr:`FFDLMFACC.last` and
+:meth:`FFDLMFACC.info` come from :class:`~exo_hil.control.mfacc_report.MFACCReport`.
 """
 
 from __future__ import annotations
@@ -50,8 +51,8 @@ from exo_hil.control._checks import FloatArray, check_n, per_joint, positive, ve
 from exo_hil.control.envelope import Envelope, EnvelopeRows
 from exo_hil.control.estimator import PPJMEstimator
 from exo_hil.control.limits import ActuatorLimits, empty_box_increment, joint_limits
+from exo_hil.control.mfacc_hot import HotStep, make_box_step, make_delay_step
 from exo_hil.control.mfacc_kernels import (
-    HotStep,
     box_kernel,
     commit_kernel,
     deadband_kernel,
@@ -61,13 +62,12 @@ from exo_hil.control.mfacc_kernels import (
     error_kernel,
     increment_kernel,
     lowpass_kernel,
-    make_box_step,
-    make_delay_step,
 )
+from exo_hil.control.mfacc_options import ChatterOptions, QPChoice, check_input_delay, pick_solver
 from exo_hil.control.mfacc_report import MFACCReport
 from exo_hil.control.mfacc_workspace import MFACCWorkspace
 from exo_hil.control.protocol import InfoValue, Observation
-from exo_hil.control.qp import QPSolver, QPStatus, make_qp_solver
+from exo_hil.control.qp import QPSolver, QPStatus
 from exo_hil.control.step_info import StepInfo
 from exo_hil.errors import ControlError, SolverError
 
@@ -77,7 +77,6 @@ except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
     _clip = np.clip
 
 _F64 = np.dtype(np.float64)
-QPChoice = Literal["hildreth", "piqp", "clip", "auto"]
 
 
 class FFDLMFACC:
@@ -194,37 +193,20 @@ class FFDLMFACC:
         du_deadband_carry: bool = False,
     ) -> None:
         self.n = n = check_n(n)
-        if isinstance(input_delay, bool) or not isinstance(input_delay, (int, np.integer)):
-            raise ControlError(
-                f"expected input_delay as an int >= 0 (samples), got {input_delay!r}"
-            )
-        if not 0 <= int(input_delay) <= 10:
-            raise ControlError(f"expected 0 <= input_delay <= 10 (samples), got {input_delay}")
-        self.input_delay = int(input_delay)
-        self.du_deadband = per_joint(du_deadband, n, "du_deadband (N·m per sample)")
-        if not (np.isfinite(self.du_deadband).all() and (self.du_deadband >= 0).all()):
-            raise ControlError(
-                f"expected du_deadband >= 0 (N·m per sample), got {self.du_deadband}"
-            )
-        self.velocity_filter = per_joint(velocity_filter, n, "velocity_filter (α)")
-        if not ((self.velocity_filter > 0).all() and (self.velocity_filter <= 1).all()):
-            raise ControlError(
-                f"expected velocity_filter (α) in (0, 1] per joint, got {self.velocity_filter}"
-            )
-        if isinstance(velocity_filter_order, bool) or velocity_filter_order not in (1, 2):
-            raise ControlError(
-                f"expected velocity_filter_order 1 or 2, got {velocity_filter_order!r}"
-            )
-        self.velocity_filter_order = int(velocity_filter_order)
-        if velocity_filter_scope not in ("all", "increments"):
-            raise ControlError(
-                "expected velocity_filter_scope 'all' or 'increments', got "
-                f"{velocity_filter_scope!r}"
-            )
-        self.velocity_filter_scope = velocity_filter_scope
-        if not isinstance(du_deadband_carry, (bool, np.bool_)):
-            raise ControlError(f"expected du_deadband_carry as a bool, got {du_deadband_carry!r}")
-        self.du_deadband_carry = bool(du_deadband_carry)
+        self.input_delay = check_input_delay(input_delay)
+        chatter = ChatterOptions.check(
+            n,
+            du_deadband=du_deadband,
+            velocity_filter=velocity_filter,
+            velocity_filter_order=velocity_filter_order,
+            velocity_filter_scope=velocity_filter_scope,
+            du_deadband_carry=du_deadband_carry,
+        )
+        self.du_deadband = chatter.du_deadband
+        self.velocity_filter = chatter.velocity_filter
+        self.velocity_filter_order = chatter.velocity_filter_order
+        self.velocity_filter_scope = chatter.velocity_filter_scope
+        self.du_deadband_carry = chatter.du_deadband_carry
         self.rho = positive(rho, "rho (ρ)", upper=1.0, closed=True)
         self.lam = positive(lam, "lam (λ)")
         self.gamma = per_joint(gamma, n, "gamma (Γ diagonal)")
@@ -238,11 +220,17 @@ class FFDLMFACC:
             raise ControlError(f"expected on_qp_failure 'raise' or 'clip', got {on_qp_failure!r}")
         self.on_qp_failure = on_qp_failure
         self.envelope = envelope
-        self._piqp_polish = bool(piqp_polish)
         self._rows = EnvelopeRows(envelope, n) if envelope is not None else None
         if self._rows is not None and self._rows.m == 0:
             self._rows = None
-        self._solver = self._pick_solver(qp, coupled_qp, hildreth_iter_max, hildreth_eps0)
+        self._solver = pick_solver(
+            qp,
+            coupled_qp,
+            coupled_problem=self._rows is not None,
+            iter_max=hildreth_iter_max,
+            eps0=hildreth_eps0,
+            polish=bool(piqp_polish),
+        )
         self.backend = "clip" if self._solver is None else self._solver.name
         # Hildreth on the box problem ends exactly at the clip (qp.hildreth_box_sweeps):
         # the hot path computes the clip and reports Algorithm 1's sweep count lazily.
@@ -285,36 +273,6 @@ class FFDLMFACC:
             ws, est, self.name, self.backend, self._box_hildreth, self._hildreth_settings
         )
         self.reset()
-
-    def _pick_solver(
-        self, qp: QPChoice | QPSolver, coupled: str, iter_max: int, eps0: float
-    ) -> QPSolver | None:
-        coupled_problem = self._rows is not None
-        if not isinstance(qp, str):
-            if not isinstance(qp, QPSolver):
-                raise ControlError(f"expected qp as a backend name or a QPSolver, got {qp!r}")
-            return qp
-        if qp not in ("hildreth", "piqp", "clip", "auto"):
-            raise ControlError(f"expected qp in ('hildreth', 'piqp', 'clip', 'auto'), got {qp!r}")
-        if coupled not in ("piqp", "hildreth"):
-            raise ControlError(f"expected coupled_qp 'piqp' or 'hildreth', got {coupled!r}")
-        if qp == "clip" and coupled_problem:
-            raise ControlError(
-                "qp='clip' solves only the paper's box problem; with an envelope use "
-                "'piqp', 'hildreth' or 'auto'"
-            )
-        name: str = qp
-        if qp == "auto":
-            name = coupled if coupled_problem else "clip"
-        if name == "clip":
-            return None
-        if name == "hildreth":
-            return make_qp_solver("hildreth", iter_max=iter_max, eps0=eps0)
-        if self._piqp_polish:
-            return make_qp_solver("piqp", polish=True)
-        # piqp's default tolerances: the result is projected into the hard box and
-        # the envelope is soft, so 1e-8 is plenty and saves interior-point iterations
-        return make_qp_solver("piqp", eps_abs=1e-8, eps_rel=1e-9, polish=False)
 
     def reset(self) -> None:
         """Return to the initial state: ψ̂k(1), y(1) = y0, u(1) = u(2) = u0."""

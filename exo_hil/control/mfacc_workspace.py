@@ -2,7 +2,7 @@
 
 One :class:`MFACCWorkspace` per controller. The checked step
 (:meth:`~exo_hil.control.mfacc.FFDLMFACC.step` with its input checks and every
-backend) and the hot steps (:mod:`~exo_hil.control.mfacc_kernels`, the checks
+backend) and the hot steps (:mod:`~exo_hil.control.mfacc_hot`, the checks
 skipped) run the same in-place kernels on these buffers, and the reports
 (:mod:`~exo_hil.control.mfacc_report`) read them; nothing is allocated per sample.
 The estimator's own buffers (Δy(s), Δy(s-1), Δu(s-1), r, -Ψᵀ) are viewed here under

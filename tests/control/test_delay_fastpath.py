@@ -1,7 +1,7 @@
 """The hot steps are the checked step bit for bit; info() is what `last` says.
 
 Two controllers with the same configuration get the same inputs, one on its hot step
-(:func:`exo_hil.control.mfacc_kernels.make_delay_step` or ``make_box_step``), the
+(:func:`exo_hil.control.mfacc_hot.make_delay_step` or ``make_box_step``), the
 other forced onto the checked step (``fast_path = False``). Commands, the whole
 carried state, ``last`` and ``info()`` (as JSON text, so that even the sign of a zero
 counts) must be identical after every step, with a delay and without one (both paths
