@@ -2,10 +2,10 @@
 
 No bus, no clock, no physics: it is fed decoded messages, reject events and the true
 joint position, each with the drive's time ``now_s`` (injected), and it puts the
-messages it wants to send into :attr:`ReferenceDrive.outbox`. The virtual exoskeleton
-steps its drives as one :class:`~firmware_sim.bank.DriveBank`; this class is what the
-bank is proven against, bit for bit (``tests/firmware/test_bank.py``), and the bank's
-per-drive views run its event code unchanged.
+messages it wants to send into :attr:`ReferenceDrive.outbox`. Its settings side (the
+settings as plain slots, the status window, the digest, parameter reads and writes)
+is :class:`~firmware_sim.parameters.DriveParameters`; this module is the state
+machine, the torque law, the fault latch and the per-SYNC cycle.
 
 States (:class:`~exo_hil.can.messages.DriveState`)::
 
@@ -34,8 +34,6 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import replace
-from typing import Any
 
 from exo_hil.can.constructors import compile_constructor
 from exo_hil.can.messages import (
@@ -46,21 +44,12 @@ from exo_hil.can.messages import (
     FaultBits,
     Heartbeat,
     Message,
-    Param,
-    ParamRequest,
-    ParamResponse,
-    ParamStatus,
     TorqueSetpoint,
 )
-from exo_hil.can.secoc import DIGEST_PARAMS, settings_digest
 from firmware_sim import limits
 from firmware_sim.defects import Defect
-from firmware_sim.encoder import Encoder
+from firmware_sim.parameters import EPS_S, DriveParameters
 from firmware_sim.settings import (
-    COUNTER_MAX,
-    PARAMS,
-    READ_ONLY,
-    STO,
     DriveCounters,
     DriveSettings,
     StatusWindow,
@@ -68,7 +57,6 @@ from firmware_sim.settings import (
 
 DISABLED, READY, ENABLED, QUICK_STOP, FAULT = (int(s) for s in DriveState)
 STATES = tuple(DriveState)
-EPS_S = 1e-9  # time comparisons on a float clock
 _tanh = math.tanh
 _CW_DISABLE, _CW_READY, _CW_ENABLE, _CW_QUICK_STOP, _CW_FAULT_RESET = (
     int(c)
@@ -84,7 +72,7 @@ _CW_DISABLE, _CW_READY, _CW_ENABLE, _CW_QUICK_STOP, _CW_FAULT_RESET = (
 new_status = compile_constructor(DriveStatus)
 
 
-class ReferenceDrive:
+class ReferenceDrive(DriveParameters):
     """Firmware of one joint drive (the scalar reference).
 
     Parameters
@@ -108,22 +96,13 @@ class ReferenceDrive:
     __slots__ = (
         "_amp_flag",
         "_base",
-        "_burst",
         "_cmd_counter",
         "_ctr",
         "_defects",
-        "_digest",
-        "_encoder",
         "_faults",
         "_fb",
-        "_friction_b",
-        "_friction_c",
-        "_friction_eps",
-        "_hb_period_s",
         "_last_estop_s",
         "_last_valid_s",
-        "_lim",
-        "_locked",
         "_next_hb_s",
         "_no_amp",
         "_no_estop",
@@ -133,31 +112,15 @@ class ReferenceDrive:
         "_pending",
         "_pending_counter",
         "_pos",
-        "_pos_max",
-        "_pos_min",
-        "_range_check",
         "_rate_flag",
-        "_receipt",
-        "_res",
         "_sess_ctr",
-        "_settings",
         "_state",
         "_state_before_fault",
         "_status_ctr",
-        "_step_nm",
-        "_sto",
         "_target",
         "_target_counter",
         "_u",
         "_vel",
-        "_vel_lim",
-        "_w_hi",
-        "_w_lo",
-        "_w_span",
-        "_w_tm",
-        "_w_vm",
-        "_watchdog_s",
-        "_window",
         "applied_torque_nm",
         "clamps_amplitude",
         "clamps_rate",
@@ -230,85 +193,16 @@ class ReferenceDrive:
         self.settings = settings
         self._apply_settings()
 
-    # -- settings -------------------------------------------------------------------
-    @property
-    def settings(self) -> DriveSettings:
-        """The drive's settings (assigning them takes effect at once, the encoder is
-        rebuilt only by a parameter write)."""
-        return self._settings
-
-    @settings.setter
-    def settings(self, s: DriveSettings) -> None:
-        self._settings = s
-        # the scalars the per-cycle code reads, as plain slots
-        self._step_nm = s.rate_limit_nm_s * self.period_s
-        self._receipt = s.apply_at == "receipt"
-        self._lim = s.torque_limit_nm
-        self._sto = s.stop_mode == STO
-        self._watchdog_s = s.watchdog_timeout_s + EPS_S
-        self._hb_period_s = s.heartbeat_period_s
-        self._range_check = s.range_check
-        self._pos_min = s.position_min_rad
-        self._pos_max = s.position_max_rad
-        self._vel_lim = s.velocity_limit_rad_s
-        self._res = s.torque_resolution_nm
-        self._friction_c = s.friction_coulomb_nm
-        self._friction_eps = s.friction_smoothing_rad_s
-        self._friction_b = s.friction_viscous_nm_s
-        self._burst = s.e2e_error_burst
-        if hasattr(self, "_defects"):
-            self._digest = settings_digest([self.read_param(p) for p in DIGEST_PARAMS])
-
-    @property
-    def window(self) -> StatusWindow:
-        """Range of the status frame's signals."""
-        return self._window
-
-    @window.setter
-    def window(self, w: StatusWindow) -> None:
-        self._window = w
-        self._w_lo = w.position_lo_rad
-        self._w_hi = w.position_hi_rad
-        self._w_span = w.position_hi_rad - w.position_lo_rad
-        self._w_vm = w.velocity_max_rad_s
-        self._w_tm = w.torque_max_nm
-
-    def _apply_settings(self) -> None:
-        s = self._settings
-        self._encoder = Encoder(
-            s.encoder_cpr,
-            self.period_s,
-            filter_hz=s.velocity_filter_hz,
-            noise_counts=s.encoder_noise_counts,
-            latency_samples=s.encoder_latency_samples,
-            rng=self.rng,
-        )
-
     @property
     def state(self) -> DriveState:
         """Current state."""
         return STATES[self._state]
-
-    @property
-    def settings_digest(self) -> int:
-        """CRC-16 of the settings the master reads back (in every status / heartbeat)."""
-        return self._digest
-
-    @property
-    def locked(self) -> bool:
-        """Parameter writes refused: the drive has been READY or ENABLED in this session."""
-        return self._locked
 
     def next_session_counter(self) -> int:
         """The alive counter of this drive's next SessionResponse."""
         n = self._sess_ctr
         self._sess_ctr = (n + 1) % self._ctr[3]
         return n
-
-    def new_session(self) -> None:
-        """A master started a new (authenticated) session with this drive: it may
-        configure the drive again until it first readies or enables it."""
-        self._locked = False
 
     @property
     def faults(self) -> FaultBits:
@@ -603,55 +497,6 @@ class ReferenceDrive:
         self.sample(q_true_rad, now_s, periods)
         self.latch()
         return self.status()
-
-    # -- parameters -------------------------------------------------------------------
-    def read_param(self, param: Param) -> float:
-        """Current value of ``param``."""
-        if param == Param.DEFECTS:
-            return float(self._defects)
-        if param == Param.CLAMP_COUNT:
-            return float(min(self.clamps_amplitude + self.clamps_rate, COUNTER_MAX))
-        if param == Param.REJECT_COUNT:
-            return float(min(sum(self.rejects.values()), COUNTER_MAX))
-        spec = PARAMS.get(param)
-        if spec is None:
-            raise KeyError(param)
-        return float(getattr(self.settings, spec[0]))
-
-    def on_param(self, req: ParamRequest) -> ParamResponse:
-        """Answer a parameter request (writes only when DISABLED, range-checked, and
-        not once the drive has been READY or ENABLED in the current session)."""
-        c = self._ctr
-        ctr = c[2]
-        c[2] = (c[2] + 1) % c[3]
-        param = req.param
-        try:
-            value = self.read_param(param)
-        except KeyError:
-            return ParamResponse(self.node, param, ParamStatus.UNKNOWN_PARAM, 0.0, ctr)
-        if not req.write:
-            return ParamResponse(self.node, param, ParamStatus.OK, value, ctr)
-        if param in READ_ONLY or self._locked or self._state != DISABLED or self._u or self._base:
-            # Writes only once DISABLED and the torque is off (an SS1 ramp has ended),
-            # and never after the session's first enable: the settings the master
-            # checked hold for the whole session.
-            return ParamResponse(self.node, param, ParamStatus.READ_ONLY, value, ctr)
-        name, lo, hi, lo_open, integer = PARAMS[param]
-        v = req.value
-        ok = math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi
-        if integer:
-            ok = ok and v == int(v)
-        s = self.settings
-        if ok and param == Param.POSITION_MIN_RAD:
-            ok = v < s.position_max_rad
-        if ok and param == Param.POSITION_MAX_RAD:
-            ok = v > s.position_min_rad
-        if not ok:
-            return ParamResponse(self.node, param, ParamStatus.OUT_OF_RANGE, value, ctr)
-        new_value: Any = int(v) if integer else float(v)
-        self.settings = replace(s, **{name: new_value})
-        self._apply_settings()
-        return ParamResponse(self.node, param, ParamStatus.OK, self.read_param(param), ctr)
 
     def counters(self) -> DriveCounters:
         """A snapshot of the counters."""
