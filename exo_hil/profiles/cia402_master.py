@@ -55,7 +55,6 @@ from exo_hil.errors import (
     HeartbeatTimeoutError,
     ParamTimeoutError,
     SessionError,
-    StatusTimeoutError,
 )
 from exo_hil.profiles import cia402_frames as f
 from exo_hil.profiles.cia402_od import (
@@ -71,8 +70,7 @@ from exo_hil.profiles.cia402_od import (
     Scaling,
     load_od,
 )
-from exo_hil.profiles.exo_master import MasterCounters
-from exo_hil.profiles.polling import PollingMaster
+from exo_hil.profiles.polling import MasterCounters, PollingMaster
 
 log = logging.getLogger(__name__)
 
@@ -183,20 +181,6 @@ class Cia402Master(PollingMaster):
             }
 
     # ------------------------------------------------------------------ sending
-    def _send_frames(self, frames: Sequence[can.Message]) -> None:
-        if self._send_batch is not None and len(frames) > 1:
-            self._send_batch(list(frames))
-        else:
-            for frame in frames:
-                self.bus.send(frame)
-        if self.listener is not None:
-            for frame in frames:
-                frame.is_rx = False
-                self.listener.on_message_received(frame)
-        self.counters.frames_sent += len(frames)
-        if self.service is not None:
-            self.service()
-
     def _sync_frames(self) -> list[can.Message]:
         frames = [f.sync()]
         if self._syncs % self._hb_every == 0:
@@ -333,17 +317,7 @@ class Cia402Master(PollingMaster):
         self.statuses = [None] * len(self.node_ids)
         self._tpdo1.clear()
         self._tpdo2.clear()
-
-        def complete() -> bool:
-            return all(s is not None for s in self.statuses)
-
-        self.poll(0.0)
-        if not complete() and not self._wait(complete, timeout_s):
-            missing = [n for n, s in zip(self.node_ids, self.statuses, strict=True) if s is None]
-            raise StatusTimeoutError(
-                f"no TPDOs from drive(s) {missing} within {timeout_s * 1e3:.0f} ms of SYNC"
-            )
-        return [s for s in self.statuses if s is not None]
+        return self._await_statuses(timeout_s, "TPDOs", " of SYNC")
 
     # ------------------------------------------------------------------ SDO
     def _sdo_exchange(
@@ -483,10 +457,6 @@ class Cia402Master(PollingMaster):
                     f"drive(s) {missing} sent no TPDOs after NMT start and SYNC within "
                     f"{timeout_s:g} s"
                 )
-
-    def states(self) -> list[DriveState | None]:
-        """The drive states from the latest statuses (None where none arrived)."""
-        return [s.state if s is not None else None for s in self.statuses]
 
     def status_lsb(self, node: int, signal: str) -> float:
         """The resolution of the TPDOs' ``signal``: per mille of the rated torque, one

@@ -24,18 +24,16 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from typing import Protocol
 
 import can
 
-from exo_hil.can.batch import batch_io
+from exo_hil.can.batch import SendBatch, batch_io
 from exo_hil.can.codec import Codec
 from exo_hil.can.constructors import compile_constructor
 from exo_hil.can.e2e import CounterMonitor
 from exo_hil.can.messages import (
     ControlWord,
-    DriveState,
     DriveStatus,
     Emergency,
     EStop,
@@ -60,9 +58,8 @@ from exo_hil.errors import (
     ParamTimeoutError,
     SessionError,
     SessionRefusedError,
-    StatusTimeoutError,
 )
-from exo_hil.profiles.polling import PollingMaster
+from exo_hil.profiles.polling import MasterCounters, PollingMaster
 
 log = logging.getLogger(__name__)
 
@@ -94,28 +91,6 @@ class FrameWatch(Protocol):
     def rejected(self, frame: can.Message, err: FrameError) -> None: ...
 
 
-@dataclass
-class MasterCounters:
-    """What the master saw on the bus (for the summary and the log)."""
-
-    frames_sent: int = 0
-    frames_received: int = 0
-    rejected: dict[str, int] = field(default_factory=dict)
-    consecutive_rejects: int = 0
-    emergencies: list[Emergency] = field(default_factory=list)
-
-    def reject(self, err: FrameError) -> None:
-        """Count one rejected frame under its check's name."""
-        name = type(err).__name__
-        self.rejected[name] = self.rejected.get(name, 0) + 1
-        self.consecutive_rejects += 1
-
-    @property
-    def rejected_total(self) -> int:
-        """Rejected frames of every kind."""
-        return sum(self.rejected.values())
-
-
 class DriveMaster(PollingMaster):
     """Protocol master for the drives ``node_ids`` on ``bus``.
 
@@ -133,6 +108,8 @@ class DriveMaster(PollingMaster):
         Called after every send and while waiting, in the in-process mode, to let
         the virtual exoskeleton (running in the same thread) handle the frames.
     """
+
+    _send_batch: SendBatch  # the bus's batch send (exo_hil.can.batch): always one
 
     def __init__(
         self,
@@ -330,19 +307,8 @@ class DriveMaster(PollingMaster):
     def collect_statuses(self, timeout_s: float) -> list[DriveStatus]:
         """Wait for this cycle's status of every drive (call after :meth:`send_sync`)."""
         self.statuses = [None] * len(self.node_ids)
-        statuses = self.statuses
-
-        def complete() -> bool:
-            return all(s is not None for s in self.statuses)
-
-        # fast path: in lockstep the answers are usually already queued
-        self.poll(0.0)
-        if not all(s is not None for s in statuses) and not self._wait(complete, timeout_s):
-            missing = [n for n, s in zip(self.node_ids, self.statuses, strict=True) if s is None]
-            raise StatusTimeoutError(
-                f"no status from drive(s) {missing} within {timeout_s * 1e3:.0f} ms of SYNC"
-            )
-        return [s for s in self.statuses if s is not None]
+        # in lockstep the answers are usually already queued: one poll finds them
+        return self._await_statuses(timeout_s, "status", " of SYNC")
 
     # ------------------------------------------------------------------ phases
     def wait_for_drives(self, timeout_s: float, sync_period_s: float) -> None:
@@ -476,10 +442,6 @@ class DriveMaster(PollingMaster):
         if response.status is not ParamStatus.OK:
             raise SessionError(f"drive {node} refused to read {param.name}: {response.status.name}")
         return response.value
-
-    def states(self) -> list[DriveState | None]:
-        """The drive states from the latest statuses (None where none arrived)."""
-        return [s.state if s is not None else None for s in self.statuses]
 
     def status_lsb(self, node: int, signal: str) -> float:
         """The resolution of ``signal`` in ``node``'s DriveStatus frame (its DBC scale)."""

@@ -49,12 +49,10 @@ from exo_hil.errors import (
     HeartbeatTimeoutError,
     ParamTimeoutError,
     SessionError,
-    StatusTimeoutError,
 )
 from exo_hil.profiles import moteus_frames as m
-from exo_hil.profiles.exo_master import MasterCounters
 from exo_hil.profiles.moteus_frames import INT32, Mode, Register
-from exo_hil.profiles.polling import PollingMaster
+from exo_hil.profiles.polling import MasterCounters, PollingMaster
 
 log = logging.getLogger(__name__)
 TAU = 2.0 * math.pi
@@ -138,20 +136,6 @@ class MoteusMaster(PollingMaster):
         )
 
     # ------------------------------------------------------------------ sending
-    def _send_frames(self, frames: Sequence[can.Message]) -> None:
-        if self._send_batch is not None and len(frames) > 1:
-            self._send_batch(list(frames))
-        else:
-            for frame in frames:
-                self.bus.send(frame)
-        if self.listener is not None:
-            for frame in frames:
-                frame.is_rx = False
-                self.listener.on_message_received(frame)
-        self.counters.frames_sent += len(frames)
-        if self.service is not None:
-            self.service()
-
     def _command(self, node: int, torque_nm: float, control: ControlWord) -> can.Message:
         # the limits go with every command, STOPPED included: the drive holds them
         i = self._index[node]
@@ -260,17 +244,7 @@ class MoteusMaster(PollingMaster):
     def collect_statuses(self, timeout_s: float) -> list[DriveStatus]:
         """Wait for this cycle's reply of every drive (call after :meth:`send_sync`)."""
         self.statuses = [None] * len(self.node_ids)
-
-        def complete() -> bool:
-            return all(s is not None for s in self.statuses)
-
-        self.poll(0.0)
-        if not complete() and not self._wait(complete, timeout_s):
-            missing = [n for n, s in zip(self.node_ids, self.statuses, strict=True) if s is None]
-            raise StatusTimeoutError(
-                f"no query reply from drive(s) {missing} within {timeout_s * 1e3:.0f} ms"
-            )
-        return [s for s in self.statuses if s is not None]
+        return self._await_statuses(timeout_s, "query reply")
 
     # ------------------------------------------------------------------ registers
     def read_register(self, node: int, register: int, timeout_s: float = 0.5) -> float | None:
@@ -340,10 +314,6 @@ class MoteusMaster(PollingMaster):
                 raise HeartbeatTimeoutError(
                     f"moteus drive(s) {missing} did not answer a query within {timeout_s:g} s"
                 )
-
-    def states(self) -> list[DriveState | None]:
-        """The drive states from the latest statuses (None where none arrived)."""
-        return [s.state if s is not None else None for s in self.statuses]
 
     def status_lsb(self, node: int, signal: str) -> float:
         """The resolution of ``signal`` in the query reply (int32 registers), SI units."""

@@ -7,6 +7,7 @@ names there, not here: this module only re-exports them.
 
 from __future__ import annotations
 
-from exo_hil.profiles.exo_master import DriveMaster, FrameWatch, MasterCounters
+from exo_hil.profiles.exo_master import DriveMaster, FrameWatch
+from exo_hil.profiles.polling import MasterCounters
 
 __all__ = ["DriveMaster", "FrameWatch", "MasterCounters"]
