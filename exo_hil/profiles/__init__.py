@@ -62,7 +62,7 @@ class MasterPort(Protocol):
     the session logs it once and skips the check.
     """
 
-    counters: Any  #: a :class:`~exo_hil.profiles.exo_master.MasterCounters`
+    counters: Any  #: a :class:`~exo_hil.profiles.polling.MasterCounters`
     statuses: list[DriveStatus | None]
     interrupted: bool
 
