@@ -1,10 +1,29 @@
-"""The Foxglove layout of a session log, built with foxglove-sdk's layout classes.
+"""The Foxglove layout of a session log, in the format of the Foxglove app's
+*Layouts → Import from file…* (the app's own layout export).
 
 A 3D panel shows the exoskeleton: a URDF layer loading ``/robot_description`` and
 driven by ``/joint_states`` (joint-states control mode). Per joint, plots show the
 desired against the measured velocity, the commanded and applied torque on an axis
 spanning the joint's torque limits, and the command's rate (``.@derivative``, in
 N·m/s, against its rate limit). A Log panel shows ``/events``.
+
+The panels and their settings are built with foxglove-sdk's layout classes
+(``foxglove.layouts``, generated from the app's panel schemas: their keys are the
+ones the app reads), then written as the app's file format (:func:`app_layout`):
+
+- ``configById``: panel id → the panel's settings, the id ``Type!name`` (the app's
+  ``getPanelIdForType``: the panel type, ``!``, a unique rest), the title under
+  ``foxglovePanelTitle`` (the app's ``PANEL_TITLE_CONFIG_KEY``);
+- ``layout``: the react-mosaic tree, a panel id or
+  ``{"first", "second", "direction", "splitPercentage"}``: a split of n items
+  becomes n − 1 nested binary splits;
+- ``globalVariables``, ``userNodes``, ``playbackConfig``.
+
+The SDK's own ``Layout.to_json()`` (``{"version": 1, "content": …}``) is the format
+of Foxglove's embedded viewer and the SDK playground, not of a layout file: Foxglove's
+layouts for *Import from file…* (the SDK repository's
+``so101-visualization/foxglove/lerobot_layout_with_tf.json``) are the format above.
+``docs/log.md`` lists the sources checked.
 
 The shipped layout, ``foxglove/exo-hil-<config>.json``, is :func:`layout_json` of
 that config (``python -m exo_hil.log.layout [CONFIG]`` writes it to stdout).
@@ -13,7 +32,9 @@ that config (``python -m exo_hil.log.layout [CONFIG]`` writes it to stdout).
 from __future__ import annotations
 
 import json
+import re
 import sys
+from typing import Any
 
 from exo_hil.config.schema import Config
 from exo_hil.log import events as events_channel
@@ -21,6 +42,32 @@ from exo_hil.log import joints as joints_channel
 from exo_hil.log import robot as robot_channel
 
 _DESIRED, _MEASURED, _APPLIED = "#1f77b4", "#d62728", "#2ca02c"
+
+#: foxglove-sdk's ``panelType`` -> the app's panel type (the part of a panel id before
+#: ``!``): the 3D panel is ``3D``, the Log panel keeps its legacy type ``RosOut``
+APP_PANEL_TYPES = {"ThreeDee": "3D", "Plot": "Plot", "Log": "RosOut"}
+
+#: the key of a panel's title in its settings (the app's ``PANEL_TITLE_CONFIG_KEY``)
+TITLE_KEY = "foxglovePanelTitle"
+
+#: the top-level keys of a layout file, as the app exports one
+LAYOUT_KEYS = ("configById", "globalVariables", "userNodes", "playbackConfig", "layout")
+
+#: the Plot panel's settings the app's ``PlotConfig`` requires (not optional there),
+#: at the values the app gives a new Plot panel
+_PLOT_DEFAULTS: dict[str, Any] = {
+    "showLegend": True,
+    "legendDisplay": "floating",
+    "showPlotValuesInLegend": False,
+    "showXAxisLabels": True,
+    "showYAxisLabels": True,
+    "isSynced": True,
+    "xAxisVal": "timestamp",
+    "sidebarDimension": 240,
+}
+
+#: the Log panel's settings its ``Config`` requires: every level, no search terms
+_LOG_DEFAULTS: dict[str, Any] = {"searchTerms": [], "minLogLevel": 1}
 
 
 def message_paths(cfg: Config) -> list[str]:
@@ -44,8 +91,21 @@ def _joint_paths(cfg: Config) -> list[dict[str, str]]:
     return out
 
 
-def layout_json(cfg: Config) -> str:
-    """The layout of ``cfg`` as Foxglove layout JSON."""
+def _series(fl: Any, value: str, label: str, color: str, **style: Any) -> Any:
+    """One plotted series: enabled, on the message's log time (every channel's log
+    time is the cycle's time: the app's ``receiveTime``)."""
+    return fl.PlotSeries(
+        value=value,
+        label=label,
+        color=color,
+        enabled=True,
+        timestamp_method="receiveTime",
+        **style,
+    )
+
+
+def sdk_layout(cfg: Config) -> Any:
+    """The layout of ``cfg`` as a ``foxglove.layouts.Layout`` (the SDK's classes)."""
     import foxglove.layouts as fl
 
     three_d = fl.ThreeDeePanel(
@@ -53,13 +113,19 @@ def layout_json(cfg: Config) -> str:
         config=fl.ThreeDeeConfig(
             layers={
                 "exoskeleton": fl.BaseRendererUrdfLayerSettings(
+                    instance_id="exoskeleton",
+                    label="exoskeleton",
+                    visible=True,
+                    order=1,
                     source_type="topic",
                     topic=robot_channel.TOPIC,
                     control_mode="jointStates",
                     joint_states_topic=joints_channel.STATES,
                     display_mode="visual",
                 ),
-                "grid": fl.BaseRendererGridLayerSettings(),
+                "grid": fl.BaseRendererGridLayerSettings(
+                    instance_id="grid", label="Grid", visible=True, order=2
+                ),
             }
         ),
     )
@@ -72,18 +138,8 @@ def layout_json(cfg: Config) -> str:
             title=f"{name}: velocity, rad/s",
             config=fl.PlotConfig(
                 paths=[
-                    fl.PlotSeries(
-                        value=paths["desired velocity"],
-                        label="desired",
-                        color=_DESIRED,
-                        line_size=2.5,
-                    ),
-                    fl.PlotSeries(
-                        value=paths["measured velocity"],
-                        label="measured",
-                        color=_MEASURED,
-                        line_size=1.0,
-                    ),
+                    _series(fl, paths["desired velocity"], "desired", _DESIRED, line_size=2.5),
+                    _series(fl, paths["measured velocity"], "measured", _MEASURED, line_size=1.0),
                 ],
                 y_axis_label="rad/s",
             ),
@@ -92,10 +148,8 @@ def layout_json(cfg: Config) -> str:
             title=f"{name}: torque, N·m (axis: limits ±{u_lim:g})",
             config=fl.PlotConfig(
                 paths=[
-                    fl.PlotSeries(
-                        value=paths["commanded torque"], label="commanded", color=_DESIRED
-                    ),
-                    fl.PlotSeries(value=paths["applied torque"], label="applied", color=_APPLIED),
+                    _series(fl, paths["commanded torque"], "commanded", _DESIRED),
+                    _series(fl, paths["applied torque"], "applied", _APPLIED),
                 ],
                 min_y_value=-u_lim,
                 max_y_value=u_lim,
@@ -105,7 +159,7 @@ def layout_json(cfg: Config) -> str:
         rate = fl.PlotPanel(
             title=f"{name}: Δu rate, N·m/s (axis: limits ±{du_lim:g})",
             config=fl.PlotConfig(
-                paths=[fl.PlotSeries(value=paths["torque rate"], label="dU/dt", color=_DESIRED)],
+                paths=[_series(fl, paths["torque rate"], "dU/dt", _DESIRED)],
                 min_y_value=-du_lim,
                 max_y_value=du_lim,
                 y_axis_label="N·m/s",
@@ -119,13 +173,20 @@ def layout_json(cfg: Config) -> str:
                 )
             )
         )
-    events = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render=events_channel.TOPIC))
+    events = fl.LogPanel(
+        title="events",
+        config=fl.LogConfig(
+            topic_to_render=events_channel.TOPIC,
+            search_terms=_LOG_DEFAULTS["searchTerms"],
+            min_log_level=_LOG_DEFAULTS["minLogLevel"],
+        ),
+    )
     left = fl.SplitContainer(
         direction="column",
         items=[fl.SplitItem(proportion=3, content=three_d), fl.SplitItem(content=events)],
     )
     plots = fl.SplitContainer(direction="column", items=rows)
-    root = fl.Layout(
+    return fl.Layout(
         content=fl.SplitContainer(
             direction="row",
             items=[
@@ -134,7 +195,74 @@ def layout_json(cfg: Config) -> str:
             ],
         )
     )
-    return json.dumps(json.loads(root.to_json()), indent=1, ensure_ascii=False) + "\n"
+
+
+def app_layout(sdk: dict[str, Any]) -> dict[str, Any]:
+    """A layout of foxglove-sdk's format (``Layout.to_json()`` parsed) in the format of
+    the app's layout files. Split containers and panels only (what this layout uses);
+    another container, or a panel type without an app type, is a ``ValueError``."""
+    if sdk.get("version") != 1 or "content" not in sdk:
+        raise ValueError("layout: expected foxglove-sdk's layout (version 1, content)")
+    config_by_id: dict[str, dict[str, Any]] = {}
+
+    def node(content: dict[str, Any]) -> str | dict[str, Any]:
+        kind = content.get("type")
+        if kind == "panel":
+            return panel(content)
+        if kind != "split" or not content.get("items"):
+            raise ValueError(f"layout: expected a panel or a split of items, got {kind!r}")
+        return split(content["direction"], content["items"])
+
+    def split(direction: str, items: list[dict[str, Any]]) -> str | dict[str, Any]:
+        first = node(items[0]["content"])
+        if len(items) == 1:
+            return first
+        total = sum(float(item["proportion"]) for item in items)
+        return {
+            "first": first,
+            "second": split(direction, items[1:]),
+            "direction": direction,
+            "splitPercentage": round(100.0 * float(items[0]["proportion"]) / total, 6),
+        }
+
+    def panel(content: dict[str, Any]) -> str:
+        kind = APP_PANEL_TYPES.get(content["panelType"])
+        if kind is None:
+            raise ValueError(
+                f"layout: expected a panel of {sorted(APP_PANEL_TYPES)}, "
+                f"got {content['panelType']!r}"
+            )
+        title = str(content.get("title") or kind)
+        defaults = _PLOT_DEFAULTS if kind == "Plot" else {}
+        config = {**defaults, **content.get("config", {}), TITLE_KEY: title}
+        base = f"{kind}!{_slug(title)}"
+        panel_id, n = base, 1
+        while panel_id in config_by_id:
+            n += 1
+            panel_id = f"{base}-{n}"
+        config_by_id[panel_id] = config
+        return panel_id
+
+    tree = node(sdk["content"])
+    return {
+        "configById": config_by_id,
+        "globalVariables": dict(sdk.get("variables") or {}),
+        "userNodes": {},
+        "playbackConfig": {"speed": 1},
+        "layout": tree,
+    }
+
+
+def _slug(title: str) -> str:
+    """The part of a panel id after ``!``: the title's first words, in [a-z0-9_-]."""
+    words = re.sub(r"[^a-z0-9]+", "-", title.split(",")[0].lower()).strip("-")
+    return words or "panel"
+
+
+def layout_json(cfg: Config) -> str:
+    """The layout of ``cfg`` as a Foxglove layout file (JSON)."""
+    layout = app_layout(json.loads(sdk_layout(cfg).to_json()))
+    return json.dumps(layout, indent=1, ensure_ascii=False) + "\n"
 
 
 def main(argv: list[str]) -> int:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
@@ -20,7 +21,7 @@ from exo_hil.log import controller as controller_channel
 from exo_hil.log import drives as drives_channel
 from exo_hil.log import timing as timing_channel
 from exo_hil.log.file import read_log
-from exo_hil.log.layout import layout_json, message_paths
+from exo_hil.log.layout import LAYOUT_KEYS, TITLE_KEY, app_layout, layout_json, message_paths
 from exo_hil.log.schema import message_class
 from exo_hil.runtime.session import SessionResult
 
@@ -162,8 +163,7 @@ def test_every_topic_and_message_path_of_the_layout_exists_in_a_session_log(
 ) -> None:
     path, _ = default_log
     log = read_log(path)
-    layout = json.loads((REPO / "foxglove" / "exo-hil-example3.json").read_text(encoding="utf-8"))
-    named = _layout_paths(layout)
+    named = _layout_paths(_layout())
     assert {v for _, v in named} >= set(message_paths(load_config(None, environ={})))
     urdf_joints = _urdf_joints(log.attachments["exo5.urdf"].decode())
     for key, value in named:
@@ -199,49 +199,116 @@ def test_a_log_of_another_format_version_is_refused_in_one_line(tmp_path: Path) 
     assert "format version 1" in text and "reads format version 2" in text
 
 
-def _panels(node: object) -> list[dict[str, object]]:
-    """Every panel of a layout (Foxglove's layout format: split, tabs and stack
-    containers holding panels)."""
-    if not isinstance(node, dict):
-        return []
-    if node.get("type") == "panel":
-        return [node]
-    out: list[dict[str, object]] = []
-    for item in node.get("items", []):  # split
-        out += _panels(item["content"])
-    for tab in node.get("tabs", []):  # tabs
-        out += _panels(tab["content"])
-    for item in node.get("panels", []):  # stack
-        out += _panels(item["panel"])
-    if "content" in node:  # the layout itself
-        out += _panels(node["content"])
-    return out
+def _layout() -> dict[str, Any]:
+    return json.loads((REPO / "foxglove" / "exo-hil-example3.json").read_text(encoding="utf-8"))  # type: ignore[no-any-return]
+
+
+def _leaves(tree: object) -> list[str]:
+    """The panel ids of a react-mosaic tree, checking every split node on the way: a
+    split has ``first``, ``second``, a ``direction`` and a ``splitPercentage`` in
+    (0, 100) and nothing else; a leaf is a panel id."""
+    if isinstance(tree, str):
+        return [tree]
+    assert isinstance(tree, dict), tree
+    assert set(tree) <= {"first", "second", "direction", "splitPercentage"}, tree
+    assert tree["direction"] in ("row", "column")
+    assert 0 < tree["splitPercentage"] < 100
+    return _leaves(tree["first"]) + _leaves(tree["second"])
+
+
+def test_the_layout_is_a_foxglove_layout_file() -> None:
+    """The app's layout file (what *Import from file…* reads and the app exports):
+    ``configById``, ``globalVariables``, ``userNodes``, ``playbackConfig`` and the
+    mosaic ``layout``; every panel id ``Type!name`` with an app panel type, in the
+    tree exactly once and in ``configById``; every setting a key of Foxglove's own
+    panel schemas (foxglove-sdk's generated layout classes)."""
+    import foxglove.layouts as fl
+
+    layout = _layout()
+    assert tuple(layout) == LAYOUT_KEYS
+    assert layout["globalVariables"] == {} and layout["userNodes"] == {}
+    assert layout["playbackConfig"] == {"speed": 1}
+    leaves = _leaves(layout["layout"])
+    assert len(leaves) == len(set(leaves)) == len(layout["configById"])
+    assert set(leaves) == set(layout["configById"])
+    kinds = [re.fullmatch(r"(3D|Plot|RosOut)![a-z0-9_-]+", panel_id) for panel_id in leaves]
+    assert all(kinds), leaves
+    n = len(load_config(None, environ={}).robot.joints)
+    assert sorted(k[1] for k in kinds if k) == ["3D"] + ["Plot"] * 3 * n + ["RosOut"]
+    # every key one of Foxglove's schema's (None-valued fields list them all)
+    known = {
+        "3D": set(fl.ThreeDeeConfig()._to_dict()),
+        "Plot": set(fl.PlotConfig()._to_dict()),
+        "RosOut": set(fl.LogConfig()._to_dict()),
+    }
+    urdf_keys = set(fl.BaseRendererUrdfLayerSettings()._to_dict())
+    grid_keys = set(fl.BaseRendererGridLayerSettings()._to_dict())
+    series_keys = set(fl.PlotSeries()._to_dict())
+    for panel_id, config in layout["configById"].items():
+        kind = panel_id.split("!", 1)[0]
+        assert isinstance(config[TITLE_KEY], str) and config[TITLE_KEY], panel_id
+        assert set(config) - {TITLE_KEY} <= known[kind], (panel_id, set(config) - known[kind])
+        if kind == "3D":
+            for key, layer in config["layers"].items():
+                assert layer["instanceId"] == key and layer["visible"] is True
+                allowed = urdf_keys if layer["layerId"] == "foxglove.Urdf" else grid_keys
+                assert set(layer) <= allowed, set(layer) - allowed
+        elif kind == "Plot":
+            for series in config["paths"]:  # the app's PlotPath requires both
+                assert set(series) <= series_keys, set(series) - series_keys
+                assert series["enabled"] is True and series["timestampMethod"] == "receiveTime"
+
+
+def test_a_split_of_n_items_becomes_nested_binary_splits_of_its_proportions() -> None:
+    import foxglove.layouts as fl
+
+    panels = [fl.PlotPanel(title=f"p{k}", config=fl.PlotConfig()) for k in range(3)]
+    sdk = fl.Layout(
+        content=fl.SplitContainer(
+            direction="column",
+            items=[
+                fl.SplitItem(proportion=w, content=p)
+                for w, p in zip((1, 2, 1), panels, strict=True)
+            ],
+        )
+    )
+    out = app_layout(json.loads(sdk.to_json()))
+    assert out["layout"] == {
+        "first": "Plot!p0",
+        "second": {
+            "first": "Plot!p1",
+            "second": "Plot!p2",
+            "direction": "column",
+            "splitPercentage": pytest.approx(200 / 3),
+        },
+        "direction": "column",
+        "splitPercentage": 25.0,
+    }
+    assert [c[TITLE_KEY] for c in out["configById"].values()] == ["p0", "p1", "p2"]
+    twins = fl.Layout(
+        content=fl.SplitContainer(items=[fl.SplitItem(content=p) for p in panels[:1] * 2])
+    )
+    assert list(app_layout(json.loads(twins.to_json()))["configById"]) == ["Plot!p0", "Plot!p0-2"]
+    with pytest.raises(ValueError, match="expected a panel of"):
+        app_layout(json.loads(fl.Layout(content=fl.ImagePanel()).to_json()))
+    with pytest.raises(ValueError, match="version 1"):
+        app_layout(out)  # already the app's format
 
 
 def test_each_panel_of_the_layout_gets_the_schema_it_reads(
     default_log: tuple[Path, SessionResult],
 ) -> None:
     """What the Foxglove app needs of each panel's topics: the URDF layer loads the
-    URDF from a message with a string ``data`` field (std_msgs/String's shape) and
-    moves its joints from a ``foxglove.JointStates`` topic whose joints are the URDF's;
-    the Log panel reads ``foxglove.Log``; the plots read ``foxglove.JointStates``."""
-    import foxglove.layouts as fl
-
+    URDF from a message with a string ``data`` field (std_msgs/String's shape, what
+    the app's URDF code reads: ``{ data: string }``) and moves its joints from a
+    ``foxglove.JointStates`` topic whose joints are the URDF's; the Log panel reads
+    ``foxglove.Log``; the plots read ``foxglove.JointStates``."""
     log = read_log(default_log[0])
-    layout = json.loads((REPO / "foxglove" / "exo-hil-example3.json").read_text(encoding="utf-8"))
-    assert layout["version"] == 1
-    panels = _panels(layout)
-    # the panel types are those foxglove-sdk's layout classes (Foxglove's schema) name
-    sdk_types = {
-        json.loads(p.to_json())["panelType"]
-        for p in (fl.ThreeDeePanel(), fl.PlotPanel(), fl.LogPanel())
-    }
-    assert {p["panelType"] for p in panels} == sdk_types == {"ThreeDee", "Plot", "Log"}
+    layout = _layout()
     urdf_joints = _urdf_joints(log.attachments["exo5.urdf"].decode())
-    for panel in panels:
-        config = panel["config"]
-        assert isinstance(config, dict)
-        if panel["panelType"] == "ThreeDee":
+    for panel_id, config in layout["configById"].items():
+        kind = panel_id.split("!", 1)[0]
+        if kind == "3D":
             (urdf,) = [v for v in config["layers"].values() if v["layerId"] == "foxglove.Urdf"]
             assert (urdf["sourceType"], urdf["controlMode"]) == ("topic", "jointStates")
             schema_name, encoding, _ = log.channels[urdf["topic"]]
@@ -255,7 +322,7 @@ def test_each_panel_of_the_layout_gets_the_schema_it_reads(
             assert [j.name for j in JointStates.FromString(log.raw(states)[-1][1]).joints] == (
                 urdf_joints
             )
-        elif panel["panelType"] == "Log":
+        elif kind == "RosOut":
             assert log.channels[config["topicToRender"]][0] == "foxglove.Log"
         else:
             for series in config["paths"]:
