@@ -1,5 +1,11 @@
 """The session log's file as foxglove-sdk's MCAP writer sees it (write, seek, flush):
-a write error is kept, not raised in the SDK's code, for the recorder to raise."""
+a write error is kept, not raised in the SDK's code, for the recorder to raise.
+
+The writer asks for its position (``seek(0, SEEK_CUR)``) about 15 times a chunk, and
+seeks back once a chunk to fill in the chunk's length. A buffered file's seek writes
+out its buffer and calls ``lseek``, even when the position does not change, so
+:class:`LogFile` keeps the position itself and seeks the file only to move it.
+Measured: 2 300 of the 2 600 seeks of a 5 s session, ≈ 3 µs a cycle."""
 
 from __future__ import annotations
 
@@ -23,8 +29,11 @@ class LogFile:
         self._path = path
         self.error: OSError | None = None
         self.reported = False
-        #: after a failure: the position the writer believes it is at
+        #: the position the writer is at (after a failure: believes it is at); the
+        #: file is opened new, at 0
         self._pos = 0
+        #: the end of what was written (``SEEK_END``'s base)
+        self._end = 0
 
     def failure(self) -> LogFileError:
         """The error to raise for :attr:`error`."""
@@ -37,28 +46,38 @@ class LogFile:
 
     def _failed(self, err: OSError) -> None:
         self.error = err
-        try:
-            self._pos = self._f.tell()
-        except OSError:
-            self._pos = 0
 
     def write(self, data: bytes | bytearray | memoryview) -> int:
+        n = len(data)
         if self.error is None:
             try:
-                return self._f.write(data)
+                n = self._f.write(data)
             except OSError as err:
                 self._failed(err)
-        self._pos += len(data)  # dropped: the writer goes on as if it were written
-        return len(data)
+                n = len(data)  # dropped: the writer goes on as if it were written
+        self._pos += n
+        if self._pos > self._end:
+            self._end = self._pos
+        return n
 
     def seek(self, offset: int, whence: int = 0) -> int:
-        if self.error is None:
+        if whence == 0:
+            target = offset
+        elif whence == 1:
+            target = self._pos + offset
+        elif whence == 2:
+            target = self._end + offset
+        else:
+            raise ValueError(f"seek: expected whence 0, 1 or 2, got {whence}")
+        if target < 0:
+            raise ValueError(f"seek: expected a position of 0 or more, got {target}")
+        if target != self._pos and self.error is None:
             try:
-                return self._f.seek(offset, whence)
+                self._f.seek(target)
             except OSError as err:
                 self._failed(err)
-        self._pos = offset if whence == 0 else self._pos + offset
-        return self._pos
+        self._pos = target
+        return target
 
     def flush(self) -> None:
         if self.error is not None:

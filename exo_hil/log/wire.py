@@ -24,12 +24,34 @@ def tag(number: int, wire_type: int) -> bytes:
 def varint(value: int) -> bytes:
     """``value`` (0 ≤ value < 2⁶⁴) as a base-128 varint.
 
-    One and two bytes (tags, lengths, most counters) without a loop: this is called
-    on the log's hot path."""
+    Up to five bytes (tags, lengths, counters, a timestamp's nanoseconds: < 2³⁵)
+    without a loop: this is called on the log's hot path (the nanoseconds' varint of
+    every cycle's stamp is four or five bytes, 1.2 µs in the loop)."""
     if 0 <= value < 0x80:
         return _ONE_BYTE[value]
     if 0 < value < 0x4000:
         return bytes((value & 0x7F | 0x80, value >> 7))
+    if 0 < value < 1 << 35:
+        if value < 1 << 21:
+            return bytes((value & 0x7F | 0x80, value >> 7 & 0x7F | 0x80, value >> 14))
+        if value < 1 << 28:
+            return bytes(
+                (
+                    value & 0x7F | 0x80,
+                    value >> 7 & 0x7F | 0x80,
+                    value >> 14 & 0x7F | 0x80,
+                    value >> 21,
+                )
+            )
+        return bytes(
+            (
+                value & 0x7F | 0x80,
+                value >> 7 & 0x7F | 0x80,
+                value >> 14 & 0x7F | 0x80,
+                value >> 21 & 0x7F | 0x80,
+                value >> 28,
+            )
+        )
     if not 0 < value < 1 << 64:
         raise ValueError(f"varint: expected an integer of 0 to 2**64 - 1, got {value}")
     out = bytearray()

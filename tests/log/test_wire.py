@@ -308,6 +308,18 @@ def test_every_varint_decodes_as_the_protobuf_runtime_reads_it(values: list[int]
     assert list(cls.FromString(wire.packed_uints(7, values)).clamped) == values
 
 
+_EDGES = sorted({0, 2**64 - 1} | {2**k + d for k in range(1, 64) for d in (-1, 0, 1)})
+
+
+@pytest.mark.parametrize("value", _EDGES)
+def test_every_varint_is_the_protobuf_runtimes_own_bytes(value: int) -> None:
+    """Golden bytes: each length's branch (one to five bytes without a loop, more
+    with it) writes what the protobuf runtime writes, at both ends of every length."""
+    from google.protobuf.internal.encoder import _VarintBytes
+
+    assert wire.varint(value) == _VarintBytes(value)
+
+
 @pytest.mark.parametrize("value", [-1, -200, 2**64])
 def test_a_varint_out_of_range_is_refused(value: int) -> None:
     with pytest.raises(ValueError, match="expected an integer of 0 to 2"):
