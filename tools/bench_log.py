@@ -2,6 +2,7 @@
 JSON recorder of format version 1, in one run (issue 15, item 8).
 
     python tools/bench_log.py [--duration 5] [--repeat 5] [--live-rounds 3] [--compression zstd]
+                              [--profile N]
 
 A default session (example3: 5 joints, FFDL-MFACC, in-process drives) runs once with
 a recorder that keeps every call the session makes on it (frames, joint states,
@@ -48,6 +49,7 @@ from bench_log_replay import (
     Call,
     capture,
     live_cycle_times,
+    profile_v2,
     replay_null,
     replay_v1,
     replay_v2,
@@ -68,6 +70,13 @@ def main(argv: list[str] | None = None) -> int:
         choices=("zstd", "lz4", "none"),
         default="zstd",
         help="the v2 log's chunk compression (log.compression; default zstd)",
+    )
+    parser.add_argument(
+        "--profile",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also print the N functions of the v2 replay called most per cycle (cProfile)",
     )
     args = parser.parse_args(argv)
     cfg = load_config(None, environ={})
@@ -105,6 +114,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"v2 is {v1_net / v2_net:.1f}× cheaper than v1 and {v1_mb / v2_mb:.1f}× smaller; "
           f"the log costs {v2_net:.1f} µs per cycle ({v2_us:.1f} with the calls themselves): "
           f"{verdict} the 25 µs target")  # fmt: skip
+    if args.profile > 0:
+        with tempfile.TemporaryDirectory() as d:
+            rows3 = profile_v2(calls, Path(d) / "profile.mcap", cfg.robot.joints, args.compression)
+        total = sum(row[0] for row in rows3)
+        print(f"\nv2 under cProfile: {total:.1f} Python-level calls per cycle; the most called:")
+        for per_cycle, own_us, where in rows3[: args.profile]:
+            print(f"{per_cycle:8.2f} / cycle {own_us:8.2f} µs (profiled)  {where}")
     if args.live_rounds > 0:
         rows2 = live_cycle_times(args.duration, args.live_rounds)
         print("\n--live: in-process sessions, the log written, without and with a viewer")

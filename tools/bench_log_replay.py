@@ -116,6 +116,31 @@ def replay_v2(
     return _replay(ops, now)
 
 
+def profile_v2(
+    calls: list[Call], path: Path, joints: Sequence[str], compression: str = "zstd"
+) -> list[tuple[float, float, str]]:
+    """cProfile over one v2 replay: per function of the recorder's path (the
+    replay's own loop left out), its calls per cycle and its own time per cycle [µs,
+    under the profiler, which inflates Python calls more than C ones], most calls
+    first."""
+    import cProfile
+    import pstats
+
+    cycles = max(1, sum(1 for name, _, _ in calls if name == "timing"))
+    profiler = cProfile.Profile()
+    profiler.enable()
+    replay_v2(calls, path, joints, compression)
+    profiler.disable()
+    stats: Any = pstats.Stats(profiler)
+    rows = []
+    for (file, _, name), (_, ncalls, own_s, _, _) in stats.stats.items():
+        if Path(file).name.startswith("bench_log"):
+            continue
+        where = f"{Path(file).name}:{name}" if file != "~" else name
+        rows.append((ncalls / cycles, own_s / cycles * 1e6, where))
+    return sorted(rows, key=lambda row: -row[0])
+
+
 def replay_null(calls: list[Call]) -> float:
     """CPU seconds of the same calls into :class:`NullRecorder` (``--log none``): what
     the session pays for calling a recorder at all, and this replay's own loop."""
