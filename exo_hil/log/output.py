@@ -2,10 +2,12 @@
 a write error is kept, not raised in the SDK's code, for the recorder to raise.
 
 The writer asks for its position (``seek(0, SEEK_CUR)``) about 15 times a chunk, and
-seeks back once a chunk to fill in the chunk's length. A buffered file's seek writes
-out its buffer and calls ``lseek``, even when the position does not change, so
-:class:`LogFile` keeps the position itself and seeks the file only to move it.
-Measured: 2 300 of the 2 600 seeks of a 5 s session, ≈ 3 µs a cycle."""
+seeks back once a chunk to fill in the chunk's length. :class:`LogFile` keeps the
+position itself and seeks the file only to move it (2 300 of the 2 600 seeks of a
+5 s session are questions). The recorder opens the file unbuffered: a buffered
+file's seek wrote out its buffer at every question, which is what put the open
+chunk's header on disk for a killed session to leave; unbuffered, every write of the
+SDK reaches the OS at once, so a kill leaves on disk everything the writer wrote."""
 
 from __future__ import annotations
 

@@ -141,7 +141,10 @@ class SessionRecorder(can.Listener):
         if self.path is not None:
             try:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-                raw: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+                # unbuffered: every write of the SDK reaches the OS at once, so a killed
+                # session leaves on disk all that the writer wrote (LogFile answers
+                # the position queries itself)
+                raw: IO[bytes] = open(self.path, "wb", buffering=0)  # noqa: SIM115
             except OSError as err:
                 raise LogPathError(
                     f"{self.path}: cannot create the session log: {err.strerror or err}"
