@@ -13,6 +13,17 @@ retry-once is the only one; an existing cluster keeps its own setting (Dask's de
 lets the scheduler move a task off a dead worker up to 3 times before this one counts).
 Ctrl-C (or SIGTERM) cancels what is left, closes the cluster, and writes the table of
 every finished row.
+
+The LocalCluster is lean by default (``lean``): Dask's own periodic work that a sweep
+of seconds-long tasks does not use is off or slowed (:data:`LEAN_CONFIG`: the
+workers' statistical profiler, work stealing, the memory manager; the system monitor,
+the event-loop tick and the memory monitor checked less often), no dashboard, and
+the session servers' numerical libraries on one thread. With the sessions in their
+servers (the default isolation), the workers only wait for their server: they are
+threads of the sweep's own process (``worker_processes=False``), no nanny and no
+worker process per core; a session still cannot take a worker down (its server is
+its own process). ``tools/bench_sweep.py`` measures each of these against the plain
+setting, and the machine's own ceiling without Dask.
 """
 
 from __future__ import annotations
@@ -35,6 +46,18 @@ from exo_hil.sweep.spec import Point, SweepSpec
 from exo_hil.sweep.worker import ISOLATIONS, run_point_task
 
 log = logging.getLogger(__name__)
+
+#: Dask's periodic work that a LocalCluster of sweep sessions does without (keys of
+#: ``distributed/distributed.yaml``)
+LEAN_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.scheduler.work-stealing": False,
+    "distributed.scheduler.active-memory-manager.start": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
 
 @dataclass
@@ -121,17 +144,25 @@ class Progress:
             self.stream.flush()
 
 
-def _stop_servers(client: Any) -> None:
-    """End the workers' session servers (they would end with their workers anyway)."""
-    from exo_hil.sweep.worker import stop_server
+def _stop_servers(client: Any, here: bool = False) -> None:
+    """End the workers' session servers (they would end with their workers anyway;
+    ``here``: the workers are threads of this process)."""
+    from exo_hil.sweep.worker import stop_all_servers, stop_server
 
+    if here:
+        stop_all_servers()
+        return
     with contextlib.suppress(Exception):  # a worker that is gone has no server to stop
         client.run(stop_server, wait=True)
 
 
 @contextlib.contextmanager
-def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
-    """A Dask client on ``scheduler``, or on a new LocalCluster of ``workers`` processes."""
+def _client(
+    scheduler: str | None, workers: int, *, lean: bool = True, worker_processes: bool = True
+) -> Iterator[Any]:
+    """A Dask client on ``scheduler``, or on a new LocalCluster of ``workers`` workers
+    (processes with a nanny each, or threads of this process; ``lean``: with
+    :data:`LEAN_CONFIG` and no dashboard)."""
     import dask
     import distributed
 
@@ -151,27 +182,31 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
             _stop_servers(client)
             client.close()
         return
-    with dask.config.set(
-        {"distributed.scheduler.allowed-failures": 0, "distributed.worker.daemon": True}
-    ):
+    settings: dict[str, Any] = {
+        "distributed.scheduler.allowed-failures": 0,
+        "distributed.worker.daemon": True,
+    }
+    if lean:
+        settings.update(LEAN_CONFIG)
+    with dask.config.set(settings):
         cluster = LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
+            processes=worker_processes,
+            dashboard_address=None if lean else ":0",
             silence_logs=logging.ERROR,
         )
         client = Client(cluster)
         try:
             yield client
         finally:
-            _stop_servers(client)
+            _stop_servers(client, here=not worker_processes)
             client.close()
             cluster.close()
 
 
 def _job(
-    spec: SweepSpec, point: Point, out_dir: Path, keep_logs: bool, isolation: str
+    spec: SweepSpec, point: Point, out_dir: Path, keep_logs: bool, isolation: str, lean: bool
 ) -> dict[str, Any]:
     return {
         "config": spec.config,
@@ -181,6 +216,7 @@ def _job(
         if keep_logs
         else None,
         "isolation": isolation,
+        "thread_limits": lean,
     }
 
 
@@ -221,10 +257,16 @@ def run_sweep(
     resume: bool = False,
     keep_logs: bool = False,
     isolation: str = "subprocess",
+    lean: bool = True,
+    worker_processes: bool | None = None,
     progress: Progress | None = None,
     on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> SweepOutcome:
-    """Run every point of ``spec`` not finished yet; write rows, the table and maps."""
+    """Run every point of ``spec`` not finished yet; write rows, the table and maps.
+
+    ``lean`` and ``worker_processes`` shape a LocalCluster (see the module's docstring;
+    ``worker_processes`` None: threads when the sessions run in servers, processes when
+    they run in the workers themselves)."""
     import distributed
 
     as_completed: Any = distributed.as_completed
@@ -248,7 +290,10 @@ def run_sweep(
     n_workers = workers or os.cpu_count() or 1
     try:
         if todo:
-            with _client(scheduler, n_workers) as client:
+            procs = isolation == "inprocess" if worker_processes is None else worker_processes
+            if isolation == "inprocess" and not procs:
+                raise UsageError("isolation inprocess needs worker processes")
+            with _client(scheduler, n_workers, lean=lean, worker_processes=procs) as client:
                 outcome.cluster_s = time.perf_counter() - start
                 submitted = time.perf_counter()
                 by_key: dict[str, Point] = {}
@@ -257,7 +302,7 @@ def run_sweep(
                 for p in todo:
                     fut = client.submit(
                         run_point_task,
-                        _job(spec, p, out_dir, keep_logs, isolation),
+                        _job(spec, p, out_dir, keep_logs, isolation, lean),
                         key=f"exohil-point-{p.key}-0",
                         pure=False,
                         retries=0,
@@ -280,7 +325,7 @@ def run_sweep(
                         outcome.retried += 1
                         again = client.submit(
                             run_point_task,
-                            _job(spec, p, out_dir, keep_logs, isolation),
+                            _job(spec, p, out_dir, keep_logs, isolation, lean),
                             key=f"exohil-point-{p.key}-1",
                             pure=False,
                             retries=0,
