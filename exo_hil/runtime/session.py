@@ -252,8 +252,13 @@ class Session(BringUp, Shutdown):
         # it lands inside a 1 ms cycle. Before any drive is enabled: a collection
         # takes longer than a realtime drive's command watchdog.
         therapy = self._therapy()
+        # a caller that froze its own long-lived state (a sweep's session server, whose
+        # imports outlive its sessions) keeps it frozen: the collection then walks only
+        # what this session made, and this session's objects stay collectable after it
+        mine = gc.get_freeze_count() == 0
         gc.collect()
-        gc.freeze()
+        if mine:
+            gc.freeze()
         start = time.perf_counter()
         self.clock.start()
         try:
@@ -289,7 +294,8 @@ class Session(BringUp, Shutdown):
             self._fail(SessionError(f"{type(err).__name__} in the {self.phase} phase"))
             raise
         finally:
-            gc.unfreeze()
+            if mine:
+                gc.unfreeze()
             self.result.wall_s = time.perf_counter() - start
         self._summarise()
         self._read_drive_counters()

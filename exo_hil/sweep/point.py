@@ -10,6 +10,7 @@ its parent is gone, so a worker that is killed leaves no session running.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import sys
@@ -69,7 +70,13 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def main() -> None:
-    """Entry point of the point's own process (see the module's docstring)."""
+    """Entry point of the point's own process (see the module's docstring).
+
+    After its first job the server freezes what the imports made (``gc.freeze``): it
+    lives as long as the server, and each session's full collection before its first
+    cycle (:meth:`exo_hil.runtime.session.Session.run`) then walks only that session's
+    objects, not the libraries' tens of thousands again for every point (tens of ms
+    a point on this project's 2-core machine)."""
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     out = sys.stdout
     sys.stdout = sys.stderr  # nothing else may write to the channel of the rows
@@ -83,6 +90,9 @@ def main() -> None:
         else:
             out.write(ROW_PREFIX + json.dumps(row) + "\n")
         out.flush()
+        if gc.get_freeze_count() == 0:
+            gc.collect()
+            gc.freeze()
 
 
 if __name__ == "__main__":

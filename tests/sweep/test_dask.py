@@ -209,3 +209,49 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_finishes(tmp_path: Path) -> 
     assert res.returncode == 0, res.stderr
     assert f"({len(kept)} from before)" in res.stdout
     check_table(out)
+
+
+def test_the_lean_cluster_of_worker_threads_gives_the_rows_of_the_plain_one(
+    tmp_path: Path,
+) -> None:
+    """The default LocalCluster (lean settings, the workers as threads of this process,
+    a session server each) and the plain one (a nanny and a worker process each,
+    Dask's defaults) give the same rows for the same points, and leave no server."""
+    import psutil
+
+    from exo_hil.sweep.runner import Progress, run_sweep
+    from exo_hil.sweep.spec import parse_spec
+
+    spec = parse_spec(
+        '[sweep]\nconfig = "example1"\nmetrics = ["rms_velocity", "max_abs_du", '
+        '"sign_flips", "verdict"]\n[overrides]\n"timing.duration_s" = 0.3\n'
+        '[[axis]]\nkey = "controller.mfacc.lam"\nvalues = [0.6, 2.0, 5.0]\n',
+        "s.toml",
+    )
+    timing = {"point_wall_s", "point_cpu_s", "session_wall_s", "task_wall_s"}
+    timing |= {"task_start_s", "task_end_s", "worker", "software_version"}
+    tables = []
+    for name, lean, procs in (("lean", True, None), ("plain", False, True)):
+        with open(os.devnull, "w") as null:
+            out = run_sweep(
+                spec,
+                tmp_path / name,
+                workers=2,
+                lean=lean,
+                worker_processes=procs,
+                progress=Progress(3, 0, null),
+            )
+        assert out.done == 3 and out.failed == 0
+        tables.append([{k: v for k, v in r.items() if k not in timing} for r in out.rows])
+        servers = [
+            p
+            for p in psutil.Process().children(recursive=True)
+            if "exo_hil.sweep.point" in " ".join(p.cmdline())
+        ]
+        assert servers == []  # each worker's server ended with the sweep
+        if name == "lean":
+            workers = {str(r["worker"]) for r in out.rows}
+            assert len(workers) == 2  # two workers of this very process, told apart
+            assert all(w.startswith(f"{os.uname().nodename}:{os.getpid()}/") for w in workers)
+    assert tables[0] == tables[1]
+    assert len({r["rms_velocity_max"] for r in tables[0]}) == 3
