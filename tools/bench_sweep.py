@@ -329,7 +329,21 @@ def _line(r: dict[str, Any]) -> str:
             f"(first submission to last result: {100 * r['span_overhead_share']:.1f} %); "
             f"points per worker {r['tasks_per_worker']}"
         )
-    return text + f"\n    cores: {r['ledger'].cores()}"
+    return text + f"\n    cores: {r['ledger'].cores()}; {_own_cpu(r)}"
+
+
+def own_cpu_per_point(r: dict[str, Any]) -> float:
+    """CPU seconds per point of everything the sweep ran but the sessions (Dask's
+    processes, the client, the scheduler, the workers; the cluster's start included)."""
+    cpu = r["ledger"].cpu
+    return float(cpu["dask processes"] + cpu["this process"]) / int(r["points"])
+
+
+def _own_cpu(r: dict[str, Any]) -> str:
+    own = own_cpu_per_point(r)
+    return (
+        f"the sweep's own CPU {own:.3f} s a point = {100 * own / r['cpu_s']:.1f} % of a session's"
+    )
 
 
 def main() -> None:
@@ -387,6 +401,12 @@ def main() -> None:
         cpu1 = statistics.median(o["cpu_share"] for o, _ in pairs)
         cpu2 = statistics.median(2 * t["cpu_share"] for _, t in pairs)
         text += f"; cores the sessions got {cpu1:.2f} / {cpu2:.2f}"
+        # what the CPU time says, whatever the other users took: a session's CPU time
+        # with 2 at once against 1 alone, and the sweep's own CPU per point
+        grow = statistics.median(t["cpu_s"] / o["cpu_s"] for o, t in pairs)
+        own = statistics.median(own_cpu_per_point(t) / t["cpu_s"] for _, t in pairs)
+        text += f"; a session's CPU with 2 at once {100 * (grow - 1):+.0f} %"
+        text += f"; the sweep's own CPU with 2 workers {100 * own:.1f} % of a session's"
         print(text)
 
 
