@@ -131,18 +131,14 @@ class CpuLedger:
         self.wall = 0.0
         self._stop = threading.Event()
 
-    @staticmethod
-    def _kind(proc: psutil.Process) -> str:
-        with contextlib.suppress(psutil.Error):
-            if "exo_hil.sweep.point" in " ".join(proc.cmdline()):
-                return "sessions"
-        return "dask processes"
-
     def _sample(self) -> None:
         for proc in self.me.children(recursive=True):
             with contextlib.suppress(psutil.Error):
                 t = proc.cpu_times()
-                kind = self.seen[proc.pid][0] if proc.pid in self.seen else self._kind(proc)
+                # asked every time: a child seen between its fork and its exec still
+                # has this process's command line
+                server = "exo_hil.sweep.point" in " ".join(proc.cmdline())
+                kind = "sessions" if server else "dask processes"
                 self.seen[proc.pid] = (kind, t.user + t.system)
                 if kind == "sessions":
                     self.threads = max(self.threads, proc.num_threads())
