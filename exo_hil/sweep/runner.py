@@ -272,6 +272,12 @@ def run_sweep(
     as_completed: Any = distributed.as_completed
     if isolation not in ISOLATIONS:
         raise UsageError(f"isolation: expected one of {', '.join(ISOLATIONS)}, got {isolation!r}")
+    procs = isolation == "inprocess" if worker_processes is None else worker_processes
+    if isolation == "inprocess" and not procs:
+        raise UsageError(
+            "worker_processes: expected True (or None) with isolation 'inprocess', whose "
+            "sessions run in the workers themselves; got False"
+        )
     points = spec.points()
     keys = [p.key for p in points]
     done_before = store.finished_keys(out_dir) & set(keys)
@@ -290,9 +296,6 @@ def run_sweep(
     n_workers = workers or os.cpu_count() or 1
     try:
         if todo:
-            procs = isolation == "inprocess" if worker_processes is None else worker_processes
-            if isolation == "inprocess" and not procs:
-                raise UsageError("isolation inprocess needs worker processes")
             with _client(scheduler, n_workers, lean=lean, worker_processes=procs) as client:
                 outcome.cluster_s = time.perf_counter() - start
                 submitted = time.perf_counter()

@@ -97,3 +97,17 @@ def test_a_session_keeps_its_callers_frozen_state_frozen_and_leaves_its_own_coll
         gc.unfreeze()
     row = run_point(_job())  # a caller that froze nothing: the session freezes and unfreezes
     assert gc.get_freeze_count() == 0
+
+
+def test_sessions_in_the_workers_need_worker_processes(tmp_path: Path) -> None:
+    from exo_hil.errors import UsageError
+    from exo_hil.sweep.runner import run_sweep
+    from exo_hil.sweep.spec import parse_spec
+
+    spec = parse_spec(
+        '[sweep]\nconfig = "example1"\n[[axis]]\nkey = "controller.mfacc.lam"\nvalues = [1.0]\n',
+        "s.toml",
+    )
+    with pytest.raises(UsageError, match="worker_processes: expected True"):
+        run_sweep(spec, tmp_path / "out", isolation="inprocess", worker_processes=False)
+    assert not (tmp_path / "out").exists()  # refused before anything was written
