@@ -61,6 +61,20 @@ __all__ = [
 
 _FLOAT = np.dtype(float)
 
+#: set by :func:`freeze_long_lived`: the process keeps its own frozen state frozen
+_process_froze = False
+
+
+def freeze_long_lived() -> None:
+    """Freeze, for good, everything alive now: the imports of a process that runs many
+    sessions one after the other (a sweep's session server). Each later session's
+    collection before its first cycle then walks only its own objects, and the session
+    neither freezes nor unfreezes (its objects stay collectable after it)."""
+    global _process_froze
+    gc.collect()
+    gc.freeze()
+    _process_froze = True
+
 
 class Session(BringUp, Shutdown):
     """Runs one session of ``cfg`` through ``master`` with ``controller``.
@@ -252,10 +266,10 @@ class Session(BringUp, Shutdown):
         # it lands inside a 1 ms cycle. Before any drive is enabled: a collection
         # takes longer than a realtime drive's command watchdog.
         therapy = self._therapy()
-        # a caller that froze its own long-lived state (a sweep's session server, whose
-        # imports outlive its sessions) keeps it frozen: the collection then walks only
-        # what this session made, and this session's objects stay collectable after it
-        mine = gc.get_freeze_count() == 0
+        # a process that froze its own long-lived state (freeze_long_lived: a sweep's
+        # session server) keeps it frozen: the collection then walks only what this
+        # session made, and this session's objects stay collectable after it
+        mine = not _process_froze
         gc.collect()
         if mine:
             gc.freeze()

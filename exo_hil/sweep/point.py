@@ -10,7 +10,6 @@ its parent is gone, so a worker that is killed leaves no session running.
 
 from __future__ import annotations
 
-import gc
 import json
 import os
 import sys
@@ -72,14 +71,17 @@ def _exit_with_parent(parent: int) -> None:
 def main() -> None:
     """Entry point of the point's own process (see the module's docstring).
 
-    After its first job the server freezes what the imports made (``gc.freeze``): it
-    lives as long as the server, and each session's full collection before its first
-    cycle (:meth:`exo_hil.runtime.session.Session.run`) then walks only that session's
-    objects, not the libraries' tens of thousands again for every point (tens of ms
-    a point on this project's 2-core machine)."""
+    After its first job the server freezes what the imports made
+    (:func:`exo_hil.runtime.session.freeze_long_lived`): it lives as long as the server,
+    and each session's full collection before its first cycle then walks only that
+    session's objects, not the libraries' tens of thousands again for every point
+    (tens of ms a point on this project's 2-core machine)."""
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    from exo_hil.runtime.session import freeze_long_lived
+
     out = sys.stdout
     sys.stdout = sys.stderr  # nothing else may write to the channel of the rows
+    frozen = False
     for line in sys.stdin:
         if not line.strip():
             continue
@@ -90,9 +92,9 @@ def main() -> None:
         else:
             out.write(ROW_PREFIX + json.dumps(row) + "\n")
         out.flush()
-        if gc.get_freeze_count() == 0:
-            gc.collect()
-            gc.freeze()
+        if not frozen:
+            freeze_long_lived()
+            frozen = True
 
 
 if __name__ == "__main__":

@@ -84,18 +84,27 @@ def test_a_session_server_gives_the_rows_of_this_process_with_or_without_thread_
         assert [_metrics(r) for r in rows if r is not None] == here
 
 
-def test_a_session_keeps_its_callers_frozen_state_frozen_and_leaves_its_own_collectable() -> None:
+def test_a_session_keeps_its_processs_frozen_state_frozen_and_leaves_its_own_collectable(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import exo_hil.runtime.session as session
+
     run_point(_job())  # the imports, outside the count below
+    before = gc.get_freeze_count()
+    # what freeze_long_lived does, undone at the end (this process runs other tests)
+    monkeypatch.setattr(session, "_process_froze", True)
     gc.collect()
     gc.freeze()
     try:
         frozen = gc.get_freeze_count()
+        assert frozen > before
         row = run_point(_job())
         assert row["completed"] is True
         assert gc.get_freeze_count() == frozen  # not unfrozen, and nothing of the session's
     finally:
         gc.unfreeze()
-    row = run_point(_job())  # a caller that froze nothing: the session freezes and unfreezes
+    monkeypatch.setattr(session, "_process_froze", False)
+    run_point(_job())  # a process that froze nothing: the session freezes and unfreezes
     assert gc.get_freeze_count() == 0
 
 
