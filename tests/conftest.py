@@ -247,10 +247,15 @@ def vbus_dir(monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     monkeypatch.setenv("EXOHIL_VBUS_DIR", str(d))
     monkeypatch.setenv("EXOHIL_VBUS_GRACE_S", "0.3")
     yield d
+    # the test is done with its bus: its broker is ended now, not after its grace period
+    # (0.3-0.6 s for every test, the suite's longest wait); gone once its lock is free
     pid = vbus.broker_pid(d)
-    deadline = time.monotonic() + 10
-    while pid and pid > 0 and not _gone(pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
     if pid and pid > 0 and not _gone(pid):
         os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 10
+    while vbus.broker_pid(d) is not None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    pid = vbus.broker_pid(d)
+    if pid and pid > 0 and not _gone(pid):
+        os.kill(pid, signal.SIGKILL)
     shutil.rmtree(d, ignore_errors=True)

@@ -14,7 +14,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can
-import pytest
 
 from exo_hil.can import vbus
 from exo_hil.can.codec import Codec
@@ -171,24 +170,24 @@ def test_a_sigkilled_master_leaves_its_drives_in_a_reported_safe_state(vbus_dir:
     assert not missing, f"drive(s) {missing} never reported a watchdog fault before the exit"
 
 
-@pytest.mark.parametrize("sim", ["none", "process"])
-def test_a_second_session_on_a_bus_with_a_running_master_is_refused(
-    vbus_dir: Path, sim: str
-) -> None:
+def test_a_second_session_on_a_bus_with_a_running_master_is_refused(vbus_dir: Path) -> None:
+    # one first session for both second sessions, without a simulator and with its own
     first = _run("two", "--sim", "process")
     listener = Listener("two")
+    seconds: dict[str, subprocess.CompletedProcess[str]] = {}
     try:
         try:
             listener.wait(lambda: listener.commands > 300, 90, "the first session's commands")
         except AssertionError:
             _kill(first)
             raise AssertionError(f"the first session: {first.stderr.read()}") from None
-        second = subprocess.run(
-            [sys.executable, "-m", "exo_hil", "run", "--bus", "two", "--interface",
-             "exovcan", "--sim", sim, "--duration", "1", "--log", "none"],
-            capture_output=True, text=True, timeout=120, check=False,
-        )  # fmt: skip
-        assert first.poll() is None  # the first session goes on
+        for sim in ("none", "process"):
+            seconds[sim] = subprocess.run(
+                [sys.executable, "-m", "exo_hil", "run", "--bus", "two", "--interface",
+                 "exovcan", "--sim", sim, "--duration", "1", "--log", "none"],
+                capture_output=True, text=True, timeout=120, check=False,
+            )  # fmt: skip
+            assert first.poll() is None  # the first session goes on
     finally:
         first.send_signal(signal.SIGINT)
         try:
@@ -196,8 +195,9 @@ def test_a_second_session_on_a_bus_with_a_running_master_is_refused(
         finally:
             _kill(first)
             listener.close()
-    assert second.returncode == 22, second.stderr
-    lines = second.stderr.strip().splitlines()
-    assert len(lines) == 1, second.stderr
-    assert lines[0].startswith("exo-hil: error: another drive master on bus 'two': frames")
-    assert "Sync (id 0x080)" in lines[0] and "; refusing to start" in lines[0]
+    for sim, second in seconds.items():
+        assert second.returncode == 22, f"--sim {sim}: {second.stderr}"
+        lines = second.stderr.strip().splitlines()
+        assert len(lines) == 1, f"--sim {sim}: {second.stderr}"
+        assert lines[0].startswith("exo-hil: error: another drive master on bus 'two': frames")
+        assert "Sync (id 0x080)" in lines[0] and "; refusing to start" in lines[0]

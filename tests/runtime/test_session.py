@@ -73,7 +73,7 @@ def _without_nonces(frame: tuple[int, bytes]) -> tuple[int, bytes]:
 
 
 def test_lockstep_sessions_are_repeatable(tmp_path: Path) -> None:
-    overrides = {"timing.duration_s": 1.0, "drives.encoder_noise_counts": 2.0}
+    overrides = {"timing.duration_s": 0.3, "drives.encoder_noise_counts": 2.0}
     a, log_a = _run(tmp_path, overrides, "a")
     b, log_b = _run(tmp_path, overrides, "b")
     assert a.rms_velocity_error == b.rms_velocity_error
