@@ -311,16 +311,9 @@ def _status(codec: Codec, frame: can.Message) -> object:
         return None
 
 
-def test_sigkill_after_the_watchdog_rewrite_still_trips_at_20_ms(
-    channel: str, tmp_path: Path
-) -> None:
-    """Realtime drives; the attacker writes a 10 s watchdog in the gap; the master is
-    killed mid-run: the drives' 20 ms watchdog still faults them (it was 10 s)."""
-    cfg = _config(channel, **{"timing.clock": "realtime", "timing.duration_s": 5.0})
-    drives = Drives(cfg, clock="realtime")
-    attacker = Attacker(channel)
-    env = {**os.environ, "EXOHIL_VBUS_DIR": os.environ["EXOHIL_VBUS_DIR"]}
-    master = subprocess.Popen(
+def _master(channel: str, log: Path) -> subprocess.Popen[bytes]:
+    """``exo-hil run`` as a process (5 s, realtime, no simulator) on ``channel``."""
+    return subprocess.Popen(
         [
             sys.executable,
             "-m",
@@ -339,44 +332,85 @@ def test_sigkill_after_the_watchdog_rewrite_still_trips_at_20_ms(
             "--log",
             "none",
         ],
-        env=env,
+        env=dict(os.environ),
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
-        stderr=(tmp_path / "master.log").open("wb"),
+        stderr=log.open("wb"),
     )
-    try:
-        assert attacker.readback_done.wait(60), (tmp_path / "master.log").read_text()
-        attacker.write_params({Param.WATCHDOG_TIMEOUT_S: 10.0})
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:  # until the drives are enabled
-            if any(d.state is DriveState.ENABLED for d in drives.exo.drives):
-                break
-            time.sleep(0.01)
-        time.sleep(0.5)
+
+
+def _kill_once_enabled(master: subprocess.Popen[bytes], drives: Drives, log: Path) -> float | None:
+    """SIGKILL ``master`` as soon as a drive is enabled: the time of the kill, or None if
+    the master ended first (it saw the forged frames and stopped before enabling)."""
+    deadline = time.monotonic() + 60
+    while not any(d.state is DriveState.ENABLED for d in drives.exo.drives):
         if master.poll() is not None:
-            # the master saw the forged writes (a second sender of its ids) and stopped
-            # its drives safely before anyone could kill it: the drives must still hold
-            # their 20 ms watchdog (asserted below)
-            text = (tmp_path / "master.log").read_text()
-            assert master.returncode == 21 and "second sender" in text, text
-            killed = None
-        else:
-            master.send_signal(signal.SIGKILL)
-            killed = time.monotonic()
-            master.wait(10)
-            while time.monotonic() < killed + 2.0:
-                if any(e.faults & FaultBits.WATCHDOG for _, e in attacker.emergencies):
-                    break
-                time.sleep(0.005)
+            return None
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no drive enabled within 60 s: {log.read_text()}")
+        time.sleep(0.001)
+    master.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    master.wait(10)
+    return killed
+
+
+def _watchdog_after(attacker: Attacker, since: float, timeout_s: float = 2.0) -> float | None:
+    """When the first watchdog emergency after ``since`` arrived (None: none in time)."""
+    while True:
+        for t, e in list(attacker.emergencies):
+            if t >= since and e.faults & FaultBits.WATCHDOG:
+                return t
+        if time.monotonic() > since + timeout_s:
+            return None
+        time.sleep(0.005)
+
+
+def test_sigkill_after_the_watchdog_rewrite_still_trips_at_20_ms(
+    channel: str, tmp_path: Path
+) -> None:
+    """Realtime drives; the attacker writes a 10 s watchdog in the gap; the master is
+    killed as soon as it enabled the drives: their 20 ms watchdog still faults them (it
+    was 10 s), unless the master saw the forged writes first and stopped them itself.
+
+    The master sees the forgeries (a second sender of its ids) at a moment of its own:
+    before the enable (it ends, exit 21), or between the enable and the kill (its quick
+    stop reaches the drives first: stopped, they meet no watchdog). Which of them
+    happened is read from the drives, not from the master's exit at some fixed delay."""
+    cfg = _config(channel, **{"timing.clock": "realtime", "timing.duration_s": 5.0})
+    drives = Drives(cfg, clock="realtime")
+    attacker = Attacker(channel)
+    log = tmp_path / "master.log"
+    master = _master(channel, log)
+    try:
+        assert attacker.readback_done.wait(60), log.read_text()
+        attacker.write_params({Param.WATCHDOG_TIMEOUT_S: 10.0})
+        killed = _kill_once_enabled(master, drives, log)
+        tripped = None if killed is None else _watchdog_after(attacker, killed)
+        print("BRANCH", "kill" if killed else "exit", tripped, file=sys.stderr)
+        if tripped is None:  # the master noticed and stopped (or is stopping) its drives
+            master.wait(30)
+            time.sleep(0.1)  # its last frames reach the drives' thread
     finally:
         if master.poll() is None:
             master.kill()
             master.wait(10)
         attacker.close()
         drives.close()
-    if killed is not None:
-        watchdog = [t for t, e in attacker.emergencies if e.faults & FaultBits.WATCHDOG]
-        assert watchdog, "no watchdog fault within 2 s of the kill"
-        # 20 ms watchdog plus scheduling on a shared machine; the rewritten 10 s is far off
-        assert watchdog[0] - killed < 1.0
     assert all(d.settings.watchdog_timeout_s == 0.02 for d in drives.exo.drives)
+    if tripped is not None:
+        assert killed is not None
+        # 20 ms watchdog plus scheduling on a shared machine; the rewritten 10 s is far off
+        assert tripped - killed < 1.0
+        assert all(d.faults & FaultBits.WATCHDOG for d in drives.exo.drives), [
+            d.faults for d in drives.exo.drives
+        ]
+    else:
+        text = log.read_text()
+        assert master.returncode in (21, -signal.SIGKILL) and "second sender" in text, text
+        # none applies torque: stopped by the master (or never enabled), not tripped
+        for d in drives.exo.drives:
+            assert d.state in (DriveState.DISABLED, DriveState.READY, DriveState.QUICK_STOP), (
+                d.state
+            )
+            assert d.applied_torque_nm == 0.0, d.applied_torque_nm

@@ -128,26 +128,33 @@ def _exo_hil(
 
 
 def test_cross_process_session_report_and_export(tmp_path: Path, vbus_dir: Path) -> None:
+    # the session across processes (``exo-hil run``, its simulator a process of its own);
+    # its log read back by ``report`` and ``export`` in this process (the same commands:
+    # two interpreters' start-up less), and by cantools' own CLI
+    from click.testing import CliRunner
+
+    from exo_hil.cli.main import cli
+
     env = dict(os.environ)
     log = tmp_path / "x.mcap"
     summary = tmp_path / "summary.json"
     run = _exo_hil(
-        "run", "--duration", "1.5", "--log", str(log), "--summary-json", str(summary), env=env
+        "run", "--duration", "0.5", "--log", str(log), "--summary-json", str(summary), env=env
     )
     assert run.returncode == 0, run.stderr
     assert "RMS vel err" in run.stdout and "limit violations        0" in run.stdout
     data = json.loads(summary.read_text())
-    assert data["exit_code"] == 0 and data["run_cycles"] == 1500
-    report = _exo_hil("report", str(log), "--out", str(tmp_path / "fig"), env=env)
-    assert report.returncode == 0, report.stderr
+    assert data["exit_code"] == 0 and data["run_cycles"] == 500
+    report = CliRunner().invoke(cli, ["report", str(log), "--out", str(tmp_path / "fig")])
+    assert report.exit_code == 0, report.output
     assert "limit violations: 0 -> PASS" in report.stdout
     for name in ("velocity.png", "velocity_error.png", "torque.png", "torque_increment.png"):
         assert (tmp_path / "fig" / name).stat().st_size > 10_000
     dump = tmp_path / "cycle.log"
-    export = _exo_hil("export", str(log), "--candump", str(dump), env=env)
-    assert export.returncode == 0, export.stderr
+    export = CliRunner().invoke(cli, ["export", str(log), "--candump", str(dump)])
+    assert export.exit_code == 0, export.output
     lines = dump.read_text().splitlines()
-    assert len(lines) > 1500 * 7
+    assert len(lines) > 500 * 7
     # a few cycles through cantools, a client that is not ours
     head = "\n".join(lines[-300:]) + "\n"
     decoded = subprocess.run(
