@@ -10,12 +10,12 @@
 
 from __future__ import annotations
 
-import concurrent.futures
 import json
 import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -181,13 +181,44 @@ def _until(cond: Callable[[], bool], timeout_s: float = 20.0) -> bool:
     return cond()
 
 
-def _reset_and_wait_for_bootup(node: canopen.RemoteNode) -> None:
-    # canopen's wait_for_bootup waits for the next boot-up: arm it before the reset
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        waiting = pool.submit(node.nmt.wait_for_bootup, 10)
-        time.sleep(0.2)
+class _BootUps:
+    """A node's boot-up messages, counted by canopen's heartbeat callback in its
+    receive thread. canopen's ``wait_for_bootup`` sees a boot-up only if it is already
+    waiting when it comes (armed after a fixed sleep, a loaded machine missed it), and
+    a heartbeat that comes before the waiting thread looks overwrites it."""
+
+    def __init__(self, node: canopen.RemoteNode) -> None:
+        self.count = 0
+        self._cond = threading.Condition()
+        node.nmt.add_heartbeat_callback(self._on_state)
+
+    def _on_state(self, state: int) -> None:
+        if state == 0:  # boot-up
+            with self._cond:
+                self.count += 1
+                self._cond.notify_all()
+
+    def reset_and_wait(self, node: canopen.RemoteNode, timeout_s: float = 10.0) -> None:
+        """NMT reset communication, then the node's next boot-up."""
+        before = self.count
         node.nmt.state = "RESET COMMUNICATION"
-        waiting.result()
+        with self._cond:
+            booted = self._cond.wait_for(lambda: self.count > before, timeout_s)
+        assert booted, f"no boot-up within {timeout_s} s of the reset"
+
+
+def _heartbeat_says(node: canopen.RemoteNode, state: str, timeout_s: float = 5.0) -> bool:
+    """Whether a heartbeat within ``timeout_s`` says ``state``: one already on its way
+    when the NMT command was sent still says the state before."""
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            node.nmt.wait_for_heartbeat(left)
+        except canopen.nmt.NmtError:
+            return False
+        if node.nmt.state == state:
+            return True
+    return False
 
 
 @pytest.mark.slow
@@ -198,11 +229,11 @@ def test_canopen_remote_node_against_the_virtual_drives(firmware, vbus_dir: Path
     try:
         node = canopen.RemoteNode(3, str(eds_path()))
         network.add_node(node)
+        bootups = _BootUps(node)
         proc = firmware("--bus", channel, "--config", "cia402", "--profile", "cia402")
         # the boot-up message after a reset, then heartbeats in pre-operational
-        _reset_and_wait_for_bootup(node)
-        node.nmt.wait_for_heartbeat(2)
-        assert node.nmt.state == "PRE-OPERATIONAL"
+        bootups.reset_and_wait(node)
+        assert _heartbeat_says(node, "PRE-OPERATIONAL")
         # SDO upload of the limit objects (the config's, in CiA 402 units)
         assert node.sdo["Max torque"].raw == 10000
         assert node.sdo["Motor rated torque"].raw == 1000
@@ -219,20 +250,19 @@ def test_canopen_remote_node_against_the_virtual_drives(firmware, vbus_dir: Path
         assert err.value.code == 0x06090030
         # NMT state changes, seen in the heartbeat
         node.nmt.state = "OPERATIONAL"
-        assert _until(lambda: node.nmt.state == "OPERATIONAL", 2)
-        node.nmt.wait_for_heartbeat(2)
-        assert node.nmt.state == "OPERATIONAL"
+        assert _heartbeat_says(node, "OPERATIONAL")
         # TPDOs after a SYNC, as the drive's own PDO configuration says (read by SDO)
         node.tpdo.read()
         assert [v.index for v in node.tpdo[1].map] == [0x6041, 0x6064, 0x6077]
         assert [v.index for v in node.tpdo[2].map] == [0x606C]
+        received = threading.Event()
+        node.tpdo[1].add_callback(lambda _pdo: received.set())  # armed before the SYNC
         network.sync.transmit()
-        node.tpdo[1].wait_for_reception(5)
+        assert received.wait(5), "no TPDO 1 within 5 s of the SYNC"
         assert node.tpdo[1]["Statusword"].raw == f.SW_SWITCH_ON_DISABLED
         node.nmt.state = "PRE-OPERATIONAL"
-        node.nmt.wait_for_heartbeat(2)
-        assert node.nmt.state == "PRE-OPERATIONAL"
-        _reset_and_wait_for_bootup(node)
+        assert _heartbeat_says(node, "PRE-OPERATIONAL")
+        bootups.reset_and_wait(node)
         assert proc.poll() is None
     finally:
         network.disconnect()
