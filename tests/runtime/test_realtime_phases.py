@@ -80,22 +80,27 @@ def test_the_run_phase_starts_the_clock_at_the_cycle_after_the_move(
 
 def test_realtime_session_with_a_start_move_meets_no_watchdog(vbus_dir: Path) -> None:
     # the move to a start pose away from the rest pose takes its own cycles; restarting
-    # the clock at cycle 0 for the run stalled the master by as many periods (≈ 1 s),
-    # and every drive's 20 ms command watchdog tripped
+    # the clock at cycle 0 for the run stalled the master by as many periods (≈ 0.3 s)
+    # at the run's first cycle, and every drive's 20 ms command watchdog tripped. The
+    # drives are enabled no longer than that takes to show (a 0.2 s run, a 0.1 s ramp
+    # down, which the rate limit lengthens if it must): every enabled second on this
+    # shared host is a chance of a 20 ms stall that is not ours (a 0.5 s run and the
+    # default 0.6 s ramp down had twice the exposure)
     cfg = load_config(
         None,
         overrides={
             "bus.channel": "vcan-rtmove",
             "timing.clock": "realtime",
-            "timing.duration_s": 0.5,
+            "timing.duration_s": 0.2,
             "robot.start_pose_rad": [0.05] * 5,
             "session.start_move_s": 0.3,
+            "session.ramp_down_s": 0.1,
         },
         environ={},
     )
     result = run_with_attempts(lambda: run_session(cfg, RunOptions(log_path=None, sim="process")))
     assert result.exit_code == 0, result.reason
-    assert result.run_cycles == 500
+    assert result.run_cycles == 200
 
 
 def test_the_periods_a_stall_loses_show_in_the_log_time() -> None:
