@@ -387,7 +387,6 @@ def test_sigkill_after_the_watchdog_rewrite_still_trips_at_20_ms(
         attacker.write_params({Param.WATCHDOG_TIMEOUT_S: 10.0})
         killed = _kill_once_enabled(master, drives, log)
         tripped = None if killed is None else _watchdog_after(attacker, killed)
-        print("BRANCH", "kill" if killed else "exit", tripped, file=sys.stderr)
         if tripped is None:  # the master noticed and stopped (or is stopping) its drives
             master.wait(30)
             time.sleep(0.1)  # its last frames reach the drives' thread
