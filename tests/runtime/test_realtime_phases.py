@@ -107,10 +107,18 @@ def test_the_periods_a_stall_loses_show_in_the_log_time() -> None:
     clock = RealtimeClock(0.001)
     clock.start()
     clock.wait_cycle(0)
+    # from cycle 0's slot: a host stall between the start and cycle 0 is an overrun of
+    # its own (seen in a full run on a loaded machine), not the one this test makes
+    overruns, skipped = clock.stats.overruns, clock.skipped
+    t0 = time.perf_counter()
     time.sleep(0.0105)  # the master stalls ~10 periods
     clock.wait_cycle(1)
-    assert clock.stats.overruns == 1
-    assert 10 <= clock.slot(1) <= 20  # cycle 1 runs in the period the wall clock is in
+    stalled = (time.perf_counter() - t0) / clock.period_s  # periods, to cycle 1's slot
+    assert clock.stats.overruns - overruns == 1
+    # cycle 1 runs in the period the wall clock is in: the periods the stall lost (at
+    # least 9 of the 10.5 ms), as many as the stall lasted, however long the host took
+    lost = clock.slot(1) - 1 - skipped
+    assert lost >= 9 and stalled - 2.5 <= lost <= stalled + 0.5, (lost, stalled)
     clock.start(2)  # a new phase: the slot count goes on, it does not go back
     assert clock.slot(2) == clock.slot(1) + 1
 
