@@ -156,6 +156,30 @@ def _stop_servers(client: Any, here: bool = False) -> None:
         client.run(stop_server, wait=True)
 
 
+class ShutdownTimeoutFilter(logging.Filter):
+    """Drops asyncio's "Future exception was never retrieved" for a ``TimeoutError``.
+
+    Tornado's ``gen.with_timeout`` (under Dask's comms and locks) leaves a future
+    holding ``TimeoutError('Timeout')`` when its caller is cancelled first, as happens
+    when the cluster closes while a worker's connect or wait is pending; asyncio logs
+    it as an error when the future is collected, after every row is written. The
+    sweep's results come through futures it does retrieve, so this record says
+    nothing about them; it goes to the debug log instead. Every other record passes.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if isinstance(exc, TimeoutError) and str(record.msg).startswith(
+            "Future exception was never retrieved"
+        ):
+            log.debug("after the cluster: a Dask timeout nobody waited for: %s", exc)
+            return False
+        return True
+
+
+_SHUTDOWN_FILTER = ShutdownTimeoutFilter()
+
+
 @contextlib.contextmanager
 def _client(
     scheduler: str | None, workers: int, *, lean: bool = True, worker_processes: bool = True
@@ -171,6 +195,8 @@ def _client(
 
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         logging.getLogger("distributed").setLevel(logging.WARNING)
+    # kept after the sweep: asyncio logs such a future when it is collected, later
+    logging.getLogger("asyncio").addFilter(_SHUTDOWN_FILTER)
     if scheduler:
         try:
             client = Client(scheduler, timeout="15s")
