@@ -32,6 +32,9 @@ def test_a_never_retrieved_timeout_is_dropped_and_other_records_pass() -> None:
 def test_the_filter_catches_what_asyncio_really_logs(caplog: pytest.LogCaptureFixture) -> None:
     """The record asyncio writes when a future holding a timeout is collected."""
     logger = logging.getLogger("asyncio")
+    kept = list(logger.filters)  # an earlier sweep in this process installed the filter
+    for other in kept:
+        logger.removeFilter(other)
     loop = asyncio.new_event_loop()
     try:
         for filtered in (False, True):
@@ -52,3 +55,5 @@ def test_the_filter_catches_what_asyncio_really_logs(caplog: pytest.LogCaptureFi
                 assert str(logged[0].msg).startswith("Future exception was never retrieved")
     finally:
         loop.close()
+        for other in kept:
+            logger.addFilter(other)
