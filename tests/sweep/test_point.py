@@ -100,7 +100,12 @@ def test_a_session_keeps_its_processs_frozen_state_frozen_and_leaves_its_own_col
         assert frozen > before
         row = run_point(_job())
         assert row["completed"] is True
-        assert gc.get_freeze_count() == frozen  # not unfrozen, and nothing of the session's
+        after = gc.get_freeze_count()
+        # nothing of the session's was frozen ...
+        assert after <= frozen
+        # ... and nothing unfrozen (that would empty it); a few frozen objects may die by
+        # their reference count meanwhile (e.g. Dask's threads of an earlier test closing)
+        assert after >= frozen - 1000, (frozen, after)
     finally:
         gc.unfreeze()
     monkeypatch.setattr(session, "_process_froze", False)
