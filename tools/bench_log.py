@@ -31,7 +31,8 @@ shared: compare the ratio of the same run, not the absolute figures of two runs.
 in its own process, speaking Foxglove's WebSocket protocol, subscribed to every
 advertised channel), alternating: per session the run phase's wall time per cycle and
 the session process's CPU time per cycle (the SDK's sending threads count; the
-viewer's process does not), with the median and best of each. Target: within 5 %.
+viewer's process does not), with the median and best of each, and the median of the
+pairs' ratios (the sessions run AB BA AB … after a warm-up). Target: within 5 %.
 On a loaded machine the wall time swings far more than 5 % between two sessions of
 the same kind; the CPU time does not.
 """
@@ -141,6 +142,13 @@ def main(argv: list[str] | None = None) -> int:
                 change = got["viewer"] / got["no viewer"] - 1.0
                 print(f"{stat} {what}: {got['no viewer']:.1f} µs without, {got['viewer']:.1f}"
                       f" µs with a viewer ({change:+.1%}; target within 5 %)")  # fmt: skip
+            ratios = []
+            for a, b in zip(rows2[0::2], rows2[1::2], strict=True):
+                with_, without = (a, b) if a[0] == "viewer" else (b, a)
+                ratios.append(with_[i] / without[i] - 1.0)
+            each = ", ".join(f"{r:+.0%}" for r in ratios)
+            print(f"paired {what}: with a viewer / without, median {np.median(ratios):+.1%}"
+                  f" over {len(ratios)} pairs ({each})")  # fmt: skip
     return 0
 
 

@@ -233,10 +233,11 @@ def _viewer(port: int, stop: Any, out: Any) -> None:
 
 def live_cycle_times(duration_s: float, rounds: int) -> list[tuple[str, float, float, Any]]:
     """Per in-process session without and with a viewer subscribed to every channel
-    of ``--live`` (alternating, ``rounds`` each): the run phase's wall time per cycle
-    [µs], the session process's CPU time per cycle [µs] (the whole session: the
-    SDK's sending threads count, the viewer's own process does not), and what the
-    viewer received."""
+    of ``--live`` (``rounds`` pairs, in the order AB BA AB …, after one warm-up session
+    that is not counted, so that a drift of the machine falls on both sides): the run
+    phase's wall time per cycle [µs], the session process's CPU time per cycle [µs]
+    (the whole session: the SDK's sending threads count, the viewer's own process does
+    not), and what the viewer received. Rows ``2k`` and ``2k + 1`` are pair ``k``."""
     import multiprocessing
     import socket
 
@@ -246,8 +247,10 @@ def live_cycle_times(duration_s: float, rounds: int) -> list[tuple[str, float, f
     cfg = load_config(None, overrides={"timing.duration_s": duration_s}, environ={})
     out = []
     with tempfile.TemporaryDirectory() as d:
+        run_session(cfg, RunOptions(log_path=Path(d) / "warm-up.mcap", sim="inprocess"))
         for k in range(rounds):
-            for label in ("no viewer", "viewer"):
+            order = ("no viewer", "viewer") if k % 2 == 0 else ("viewer", "no viewer")
+            for label in order:
                 live = None
                 proc = stop = queue = None
                 if label == "viewer":

@@ -1,26 +1,28 @@
-"""Benchmark of whole HIL sessions (issue 6 targets), against a naive loop in the same run.
+"""Benchmark of whole HIL sessions (issue 16 targets), against a naive loop in the same run.
 
     python tools/bench_run.py [--duration 20] [--realtime-s 60] [--skip-realtime]
+                              [--realtime-sessions mfacc,asmc,arm8] [--realtime-variants default]
                               [--no-relay-baseline] [--no-breakdown]
 
 Rows:
 
 - ``cross-process``: the default session (``exo-hil run``: 5-DOF Example 3, lockstep,
   MCAP logging) with the virtual exoskeleton in its own process on ``exovcan``.
-  Target: ≥ 5× faster than real time.
+  Target: ≥ 5× faster than real time (≤ 200 µs a cycle).
 - ``cross-process relay``: the same with every frame through the ``exovcan`` broker
   (``vbus.configure(relay=True)``: the transport before the shared-memory ring, two
   hand-overs a direction), the baseline of the row above.
 - ``in-process``: the same with the exoskeleton in this process on the loopback bus.
-  Target: ≥ 20× faster than real time.
+  Target: ≥ 10× faster than real time (≤ 100 µs a cycle) and ≥ 5× the naive row.
 - ``naive in-process``: the same session assembled from naive parts: cantools strict
   encode/decode for every frame (the codec's reference path), python-can's
   ``virtual`` bus (the log is the session recorder's, foxglove-sdk's writer: there is one).
-- ``realtime``: ``--clock realtime`` cross-process for ``--realtime-s`` seconds, the
-  default session (every ``timing`` help of the OS on) and, against it, the plain loop
-  (no spin, no SCHED_FIFO, no mlockall, no affinity) and the plain loop plus each one
-  of them (``--realtime-variants``). Targets: cycle-start jitter p99 ≤ 200 µs,
-  overruns ≤ 0.1 %.
+- ``realtime``: ``--clock realtime`` cross-process for ``--realtime-s`` seconds, each
+  of ``--realtime-sessions``: the default session (``mfacc``), the same under ASMC
+  (``asmc``) and the 8-joint CAN FD config (``arm8``), every ``timing`` help of the OS
+  on; with ``--realtime-variants`` also, against it, the plain loop (no spin, no
+  SCHED_FIFO, no mlockall, no affinity) and the plain loop plus each one of them.
+  Targets: cycle-start jitter p99 ≤ 200 µs, overruns ≤ 0.1 %.
 - ``floor``: the machine's own realtime floor, before and after the realtime
   sessions: a trivial 1 kHz loop with 120 µs of work on the realtime clock's
   sleep-then-spin schedule, plain and with SCHED_FIFO and one core. Realtime figures
@@ -373,6 +375,14 @@ REALTIME_VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
+#: the realtime sessions issue 16 asks for: name -> (config, overrides)
+REALTIME_SESSIONS: dict[str, tuple[str | None, dict[str, Any]]] = {
+    "mfacc": (None, {}),  # the default session (example3: 5 joints, FFDL-MFACC)
+    "asmc": (None, {"controller.name": "asmc"}),
+    "arm8": ("arm8", {}),  # 8 joints, CAN FD
+}
+
+
 def floor_loop(seconds: float, work_s: float = 120e-6, *, realtime: bool = False) -> str:
     """The machine's realtime floor: a 1 kHz loop doing ``work_s`` of spinning on the
     realtime clock's schedule; with ``realtime``, under SCHED_FIFO on one core."""
@@ -415,9 +425,15 @@ def main() -> int:
     parser.add_argument("--no-breakdown", action="store_true", help="skip the breakdown")
     parser.add_argument(
         "--realtime-variants",
-        default=",".join(REALTIME_VARIANTS),
-        help="comma-separated realtime variants to run (default: all of "
-        + ", ".join(REALTIME_VARIANTS)
+        default="default",
+        help="comma-separated realtime variants to run on each realtime session (default:"
+        " default; any of " + ", ".join(REALTIME_VARIANTS) + ")",
+    )
+    parser.add_argument(
+        "--realtime-sessions",
+        default=",".join(REALTIME_SESSIONS),
+        help="comma-separated realtime sessions (default: all of "
+        + ", ".join(REALTIME_SESSIONS)
         + ")",
     )
     parser.add_argument(
@@ -464,7 +480,7 @@ def main() -> int:
         t0 = time.perf_counter()
         res = run_session(cfg, RunOptions(log_path=tmp / "inprocess.mcap", sim="inprocess"))
         wall = time.perf_counter() - t0
-        print(_row("in-process", res, wall, "≥ 20× real time"), flush=True)
+        print(_row("in-process", res, wall, "≥ 10× real time (≤ 100 µs a cycle)"), flush=True)
         rows.append(("in-process", res, wall))
         short_cfg = load_config(None, overrides={"timing.duration_s": min(2.0, args.duration / 4)})
         short, _, short_cpu = _cross_process_cpu(short_cfg, tmp / "process-short.mcap")
@@ -512,22 +528,35 @@ def main() -> int:
                 f"unknown realtime variant(s) {unknown}: expected some of "
                 + ", ".join(REALTIME_VARIANTS)
             )
+        sessions = [v for v in args.realtime_sessions.split(",") if v]
+        unknown = [v for v in sessions if v not in REALTIME_SESSIONS]
+        if unknown:
+            parser.error(
+                f"unknown realtime session(s) {unknown}: expected some of "
+                + ", ".join(REALTIME_SESSIONS)
+            )
         floor_s = min(10.0, args.realtime_s)
         print(f"floor before, plain:         {floor_loop(floor_s)}", flush=True)
         print(f"floor before, FIFO one core: {floor_loop(floor_s, realtime=True)}", flush=True)
-        for name in variants:
-            keys = {f"timing.{k}": v for k, v in REALTIME_VARIANTS[name].items()}
-            rt_cfg = load_config(
-                None,
-                overrides={
-                    "timing.duration_s": args.realtime_s,
-                    "timing.clock": "realtime",
-                    **keys,
-                },
-            )
-            t0 = time.perf_counter()
-            res = run_session(rt_cfg, RunOptions(log_path=tmp / f"realtime-{name}.mcap"))
-            print(realtime_row(name, res, time.perf_counter() - t0), flush=True)
+        for session in sessions:
+            config, overrides = REALTIME_SESSIONS[session]
+            for name in variants:
+                keys = {f"timing.{k}": v for k, v in REALTIME_VARIANTS[name].items()}
+                rt_cfg = load_config(
+                    config,
+                    overrides={
+                        **overrides,
+                        "timing.duration_s": args.realtime_s,
+                        "timing.clock": "realtime",
+                        **keys,
+                    },
+                )
+                label = session if name == "default" else f"{session} {name}"
+                t0 = time.perf_counter()
+                res = run_session(
+                    rt_cfg, RunOptions(log_path=tmp / f"realtime-{session}-{name}.mcap")
+                )
+                print(realtime_row(label, res, time.perf_counter() - t0), flush=True)
         print(f"floor after, plain:          {floor_loop(floor_s)}", flush=True)
         print(f"floor after, FIFO one core:  {floor_loop(floor_s, realtime=True)}", flush=True)
         print(
