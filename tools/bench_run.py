@@ -29,6 +29,12 @@ Rows:
   are comparable only next to it (a VM on a shared host loses the CPU for
   milliseconds at a time).
 
+Every row also prints the host's steal time while it ran (``/proc/stat``: the share
+of the vCPUs' time the hypervisor gave to other guests): on this shared VM the same
+session takes 150-190 µs a cycle in a quiet minute and 250-450 µs in a busy one, so a
+figure means little without it. ``--rounds`` runs the cross-process session that
+many times in a row (median, best, worst).
+
 The realtime factor is over the trajectory phase (simulated time / wall time of the
 run phase); the total wall time of the command, including start-up, is shown too.
 
@@ -55,6 +61,7 @@ import argparse
 import contextlib
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -310,6 +317,25 @@ def _breakdown_line(label: str, res: SessionResult, bd: Breakdown) -> str:
     )
 
 
+def host_ticks() -> tuple[int, int]:
+    """(steal, total) CPU ticks of the whole machine since boot (``/proc/stat``; zeros
+    where there is none): the time the hypervisor gave this VM's vCPUs to others."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return 0, 0
+    return (fields[7] if len(fields) > 7 else 0), sum(fields)
+
+
+def steal_since(before: tuple[int, int]) -> str:
+    """The share of the machine's CPU time stolen by the host since ``before``."""
+    steal, total = host_ticks()
+    if total <= before[1]:
+        return "steal n/a"
+    return f"steal {(steal - before[0]) / (total - before[1]) * 100:.1f} %"
+
+
 def _row(name: str, res: SessionResult, wall: float, target: str) -> str:
     rf = res.sim_s / wall if wall else 0.0
     period_s = res.sim_s / res.cycles if res.cycles else 0.0
@@ -389,6 +415,7 @@ def floor_loop(seconds: float, work_s: float = 120e-6, *, realtime: bool = False
     ctx = realtime_os(
         "master", priority=10 if realtime else 0, lock_memory=realtime, affinity=realtime
     )
+    ticks = host_ticks()
     with ctx:
         clock = RealtimeClock(1e-3)
         cycles = round(seconds * 1000)
@@ -401,7 +428,8 @@ def floor_loop(seconds: float, work_s: float = 120e-6, *, realtime: bool = False
     st = clock.stats
     return (
         f"p50 {st.percentile(50) * 1e6:.0f} µs, p99 {st.percentile(99) * 1e6:.0f} µs,"
-        f" overruns {st.overruns} of {cycles} = {st.overruns / cycles * 100:.3f} %"
+        f" overruns {st.overruns} of {cycles} = {st.overruns / cycles * 100:.3f} %;"
+        f" {steal_since(ticks)}"
     )
 
 
@@ -417,6 +445,13 @@ def realtime_row(name: str, res: SessionResult, wall: float) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=20.0)
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="cross-process sessions in a row (median, best, worst; each with the host's"
+        " steal time)",
+    )
     parser.add_argument("--realtime-s", type=float, default=60.0)
     parser.add_argument("--skip-realtime", action="store_true")
     parser.add_argument(
@@ -466,8 +501,23 @@ def main() -> int:
         print(header)
         print("-" * len(header))
         rows: list[tuple[str, SessionResult, float]] = []
-        res, wall, cpu = _cross_process_cpu(cfg, tmp / "process.mcap")
-        print(_row("cross-process", res, wall, "≥ 5× real time (≤ 4 s)"), flush=True)
+        rounds: list[tuple[float, SessionResult, float, dict[str, float]]] = []
+        for k in range(max(1, args.rounds)):
+            ticks = host_ticks()
+            res, wall, cpu = _cross_process_cpu(cfg, tmp / f"process-{k}.mcap")
+            label = "cross-process" if args.rounds <= 1 else f"cross-process #{k + 1}"
+            target = f"≥ 5× real time (≤ 200 µs a cycle); {steal_since(ticks)}"
+            print(_row(label, res, wall, target), flush=True)
+            per_cycle = res.run_wall_s / max(res.run_cycles, 1) * 1e6
+            rounds.append((per_cycle, res, wall, cpu))
+        if len(rounds) > 1:
+            times = sorted(r[0] for r in rounds)
+            print(
+                f"cross-process over {len(rounds)} rounds: median {statistics.median(times):.0f},"
+                f" best {times[0]:.0f}, worst {times[-1]:.0f} µs a cycle"
+            )
+        # the median round stands for the session in the CPU rows below
+        _, res, wall, cpu = sorted(rounds, key=lambda r: r[0])[(len(rounds) - 1) // 2]
         rows.append(("cross-process", res, wall))
         relay_cpu: tuple[SessionResult, dict[str, float]] | None = None
         if not args.no_relay_baseline:
@@ -477,10 +527,11 @@ def main() -> int:
             if relay.run_wall_s and res.run_wall_s:
                 ratio = relay.run_wall_s / relay.run_cycles / (res.run_wall_s / res.run_cycles)
                 print(f"cross-process ring vs relay: {ratio:.2f}× faster per cycle")
-        t0 = time.perf_counter()
+        t0, ticks = time.perf_counter(), host_ticks()
         res = run_session(cfg, RunOptions(log_path=tmp / "inprocess.mcap", sim="inprocess"))
         wall = time.perf_counter() - t0
-        print(_row("in-process", res, wall, "≥ 10× real time (≤ 100 µs a cycle)"), flush=True)
+        target = f"≥ 10× real time (≤ 100 µs a cycle); {steal_since(ticks)}"
+        print(_row("in-process", res, wall, target), flush=True)
         rows.append(("in-process", res, wall))
         short_cfg = load_config(None, overrides={"timing.duration_s": min(2.0, args.duration / 4)})
         short, _, short_cpu = _cross_process_cpu(short_cfg, tmp / "process-short.mcap")
@@ -493,10 +544,10 @@ def main() -> int:
             cpu_lines += [
                 line.replace("cross-process CPU", "relay baseline CPU") for line in relay_lines[:1]
             ]
-        t0 = time.perf_counter()
+        t0, ticks = time.perf_counter(), host_ticks()
         naive = naive_session(cfg, tmp / "naive.mcap")
         wall = time.perf_counter() - t0
-        print(_row("naive in-process", naive, wall, "baseline"), flush=True)
+        print(_row("naive in-process", naive, wall, f"baseline; {steal_since(ticks)}"), flush=True)
         inproc = rows[1][1]
         if naive.run_wall_s and inproc.run_wall_s:
             print(
@@ -552,11 +603,12 @@ def main() -> int:
                     },
                 )
                 label = session if name == "default" else f"{session} {name}"
-                t0 = time.perf_counter()
+                t0, ticks = time.perf_counter(), host_ticks()
                 res = run_session(
                     rt_cfg, RunOptions(log_path=tmp / f"realtime-{session}-{name}.mcap")
                 )
-                print(realtime_row(label, res, time.perf_counter() - t0), flush=True)
+                row = realtime_row(label, res, time.perf_counter() - t0)
+                print(f"{row}; {steal_since(ticks)}", flush=True)
         print(f"floor after, plain:          {floor_loop(floor_s)}", flush=True)
         print(f"floor after, FIFO one core:  {floor_loop(floor_s, realtime=True)}", flush=True)
         print(
