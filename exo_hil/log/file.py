@@ -57,6 +57,12 @@ _OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
 _FOOTER_RECORD = 1 + 8 + 20  # opcode, length, summary start, summary offset start, crc
 
 
+#: the length field of a record its writer has not finished (foxglove-sdk writes the
+#: chunk's length when it ends it): a killed writer leaves it in the file
+_OPEN_LENGTH = 0xFFFF_FFFF_FFFF_FFFF
+_NAMES = {0x06: "chunk", 0x09: "attachment"}
+
+
 class _Truncated(Exception):
     """The file ends inside a record."""
 
@@ -339,6 +345,11 @@ def _records(f: IO[bytes], size: int) -> Iterable[tuple[int, int, bytes]]:
             raise _Truncated(f"the file ends inside a record header ({len(head)} bytes)")
         opcode, length = _RECORD.unpack(head)
         left = size - offset - head_size
+        if length == _OPEN_LENGTH:  # a writer killed while this record was open
+            raise _Truncated(
+                f"the file ends inside an open {_NAMES.get(opcode, f'record 0x{opcode:02X}')}"
+                f" at byte {offset}, its length never written: the writer was stopped"
+            )
         if length > left:
             raise _Truncated(
                 f"the file ends inside a record (opcode 0x{opcode:02X} at byte {offset}, "

@@ -103,6 +103,9 @@ def test_a_sigkilled_session_loses_at_most_its_open_chunk(tmp_path: Path) -> Non
     assert opcode == 0x06 and length == _PLACEHOLDER
     session = read_log(log)
     assert session.truncated and not session.corrupt
+    # said in words, not as the placeholder's 18 446 744 073 709 551 615 bytes
+    assert "open chunk" in session.truncation_reason, session.truncation_reason
+    assert str(_PLACEHOLDER) not in session.truncation_reason
     cycles = [int(c) for c in timing_channel.read(session).cycle]
     assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))  # a prefix, no gap
     # what was lost is the open chunk: at most 64 KiB of message records, and it
@@ -155,7 +158,7 @@ def test_a_killed_writer_keeps_every_complete_chunk(tmp_path: Path) -> None:
     path = tmp_path / "k.mcap"
     killed_writer(path, 3000)
     session = read_log(path)
-    assert session.truncated and "record" in session.truncation_reason
+    assert session.truncated and "open chunk" in session.truncation_reason
     cycles = [int(c) for c in timing_channel.read(session).cycle]
     assert cycles == list(range(len(cycles)))
     assert 3000 - len(cycles) < 60  # a 4 KiB chunk holds a few dozen cycles
