@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"runs: {len(runs)}, cycles: {report['cycles_total']}, jobs: {args.jobs}")
     print(f"µs per cycle: median {statistics.median(per_cycle):.0f}, min {min(per_cycle):.0f}")
     print(f"sum of run+analysis times: {sessions:.1f} s (serial equivalent)")
-    print(f"TOTAL wall time: {total:.1f} s   (target <= 180 s)")
+    print(f"TOTAL wall time: {total:.1f} s   (target <= 90 s, issue 16)")
     print(
         f"CPU: workers {kids.ru_utime + kids.ru_stime:.1f} s, this process "
         f"{own.ru_utime + own.ru_stime:.1f} s (2 cores: the wall time is at least half the sum)"
