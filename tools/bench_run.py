@@ -442,6 +442,17 @@ def realtime_row(name: str, res: SessionResult, wall: float) -> str:
     )
 
 
+def _names(
+    parser: argparse.ArgumentParser, text: str, known: dict[str, Any], what: str
+) -> list[str]:
+    """The comma-separated names of ``text`` (a usage error names any unknown one)."""
+    names = [v for v in text.split(",") if v]
+    unknown = [v for v in names if v not in known]
+    if unknown:
+        parser.error(f"unknown {what}(s) {unknown}: expected some of " + ", ".join(known))
+    return names
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=20.0)
@@ -555,13 +566,7 @@ def main() -> int:
             )
         for line in cpu_lines:
             print(line)
-        handovers = [v for v in args.handover_variants.split(",") if v]
-        unknown = [v for v in handovers if v not in HANDOVER_VARIANTS]
-        if unknown:
-            parser.error(
-                f"unknown hand-over variant(s) {unknown}: expected some of "
-                + ", ".join(HANDOVER_VARIANTS)
-            )
+        handovers = _names(parser, args.handover_variants, HANDOVER_VARIANTS, "hand-over variant")
         for _ in range(args.handover_rounds if handovers else 0):
             handover_rows(cfg, tmp, handovers, hog=False)
             if args.hog:
@@ -572,20 +577,8 @@ def main() -> int:
             res_x, bdx = _instrumented(cfg, tmp / "breakdown-x.mcap", "process")
             print(_breakdown_line("breakdown cross-process master", res_x, bdx), flush=True)
     if not args.skip_realtime:
-        variants = [v for v in args.realtime_variants.split(",") if v]
-        unknown = [v for v in variants if v not in REALTIME_VARIANTS]
-        if unknown:
-            parser.error(
-                f"unknown realtime variant(s) {unknown}: expected some of "
-                + ", ".join(REALTIME_VARIANTS)
-            )
-        sessions = [v for v in args.realtime_sessions.split(",") if v]
-        unknown = [v for v in sessions if v not in REALTIME_SESSIONS]
-        if unknown:
-            parser.error(
-                f"unknown realtime session(s) {unknown}: expected some of "
-                + ", ".join(REALTIME_SESSIONS)
-            )
+        variants = _names(parser, args.realtime_variants, REALTIME_VARIANTS, "realtime variant")
+        sessions = _names(parser, args.realtime_sessions, REALTIME_SESSIONS, "realtime session")
         floor_s = min(10.0, args.realtime_s)
         print(f"floor before, plain:         {floor_loop(floor_s)}", flush=True)
         print(f"floor before, FIFO one core: {floor_loop(floor_s, realtime=True)}", flush=True)
