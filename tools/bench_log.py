@@ -142,10 +142,11 @@ def main(argv: list[str] | None = None) -> int:
                 change = got["viewer"] / got["no viewer"] - 1.0
                 print(f"{stat} {what}: {got['no viewer']:.1f} µs without, {got['viewer']:.1f}"
                       f" µs with a viewer ({change:+.1%}; target within 5 %)")  # fmt: skip
-            ratios = []
+            ratios: list[float] = []
             for a, b in zip(rows2[0::2], rows2[1::2], strict=True):
                 with_, without = (a, b) if a[0] == "viewer" else (b, a)
-                ratios.append(with_[i] / without[i] - 1.0)
+                w, wo = (with_[1], without[1]) if i == 1 else (with_[2], without[2])
+                ratios.append(w / wo - 1.0)
             each = ", ".join(f"{r:+.0%}" for r in ratios)
             print(f"paired {what}: with a viewer / without, median {np.median(ratios):+.1%}"
                   f" over {len(ratios)} pairs ({each})")  # fmt: skip
