@@ -45,6 +45,10 @@ so start-up (imports, PyBullet, the DBC) cancels out. Lockstep processes can at 
 run side by side, so the sum over the machine's cores is a floor on the wall time of
 a cycle, whatever the scheduling.
 
+The same rows for the session with no spin (``timing.spin_us = 0``: every wait sleeps
+at once on the wake-up FIFO) separate the work from the waiting: a spinning process
+burns its wait as CPU (``--no-sleep-cpu`` skips them).
+
 ``breakdown`` times the parts of a cycle in an instrumented in-process session (each
 part's own time, nested parts subtracted): codec (encode and decode), transport
 (the bus's send and receive), master (the protocol: counters, E2E, bookkeeping),
@@ -470,6 +474,11 @@ def main() -> int:
     )
     parser.add_argument("--no-breakdown", action="store_true", help="skip the breakdown")
     parser.add_argument(
+        "--no-sleep-cpu",
+        action="store_true",
+        help="skip the cross-process CPU rows with no spin (the waits sleep at once)",
+    )
+    parser.add_argument(
         "--realtime-variants",
         default="default",
         help="comma-separated realtime variants to run on each realtime session (default:"
@@ -554,6 +563,22 @@ def main() -> int:
             relay_lines = _cpu_rows((short_r, short_cpu_r), relay_cpu, cfg.timing.period_s)
             cpu_lines += [
                 line.replace("cross-process CPU", "relay baseline CPU") for line in relay_lines[:1]
+            ]
+        if not args.no_sleep_cpu:
+            # the same pair of sessions with no spin (every wait sleeps at once): the CPU
+            # the processes need for their work, without what their waits burn
+            keys = {"timing.spin_us": 0.0, "timing.lockstep_spin_max_us": 0.0}
+            s_cfg = load_config(None, overrides={"timing.duration_s": args.duration, **keys})
+            s_short_cfg = load_config(
+                None, overrides={"timing.duration_s": short_cfg.timing.duration_s, **keys}
+            )
+            s_full, s_wall, s_cpu = _cross_process_cpu(s_cfg, tmp / "sleep.mcap")
+            s_short, _, s_short_cpu = _cross_process_cpu(s_short_cfg, tmp / "sleep-short.mcap")
+            print(_row("cross-process, no spin", s_full, s_wall, "the waits sleep"), flush=True)
+            sleep_lines = _cpu_rows((s_short, s_short_cpu), (s_full, s_cpu), cfg.timing.period_s)
+            cpu_lines += [
+                line.replace("cross-process CPU", "the same, no spin: CPU")
+                for line in sleep_lines[:1]
             ]
         t0, ticks = time.perf_counter(), host_ticks()
         naive = naive_session(cfg, tmp / "naive.mcap")
