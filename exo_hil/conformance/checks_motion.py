@@ -487,6 +487,8 @@ def check_rom(ctx: Context) -> CheckResult:
     zero: dict[int, int] = {}
     # push up; a joint that has not left the window halfway (gravity) is pushed down
     pulse = {n: (s.rom_pulse_nm if n in window else 0.0) for n in ctx.nodes}
+    last: dict[int, Any] = {}  # each tested drive's latest status (for a precondition's detail)
+    k = 0
     for k in range(s.rom_max_cycles):
         if k == s.rom_max_cycles // 2:
             pulse = {n: (-p if n not in left else p) for n, p in pulse.items()}
@@ -495,6 +497,7 @@ def check_rom(ctx: Context) -> CheckResult:
             n = st.node
             if n not in window:
                 continue
+            last[n] = st
             lo, hi = window[n]
             if not lo <= st.position_rad <= hi:
                 left.setdefault(n, h.cycle)
@@ -516,7 +519,17 @@ def check_rom(ctx: Context) -> CheckResult:
         x = left.get(n)
         if x is None:
             _restore_window(ctx, original)
-            raise PreconditionError(f"joint of drive {n} did not leave the narrowed window")
+            got = last.get(n)
+            seen = (
+                f"; it went from {where[n]:.4f} to {got.position_rad:.4f} rad, state"
+                f" {got.state.name}, faults {int(got.faults):#x}"
+                if got is not None
+                else ""
+            )
+            raise PreconditionError(
+                f"joint of drive {n} did not leave the narrowed window [{window[n][0]:.4f},"
+                f" {window[n][1]:.4f}] rad in {k + 1} cycles of ±{s.rom_pulse_nm:g} N·m{seen}"
+            )
         t_fault = math.inf if n not in faulted else max(0.0, h.drive_time_s(x, faulted[n]))
         t_zero = math.inf if n not in zero else max(0.0, h.drive_time_s(x, zero[n]))
         lim_fault = ctx.timing_limit(ctx.period_s)

@@ -87,7 +87,11 @@ class SuiteSettings:
     request_beyond_nm: float = 0.3  #: what TRQ-AMP-01 asks for (beyond the test limit)
     rom_margin_rad: float = 0.01  #: ROM-01 narrows the window to position + this
     rom_pulse_nm: float = 0.3  #: ROM-01's torque toward the narrowed limit
-    rom_max_cycles: int = 800  #: ROM-01 gives up after this many cycles of pulse
+    #: ROM-01 gives up after this many cycles of pulse (up, then down from halfway).
+    #: The 8-DOF arm's shoulder elevation, balanced by the arm support, takes ≈ 280
+    #: cycles of the downward pulse to leave its window: 800 left it too little room
+    #: (one CI run under load saw it stay inside for 800).
+    rom_max_cycles: int = 1600
     react_cycles: int = 60  #: cycles to wait for a reaction before calling it "never"
     realtime_margin_s: float = 0.010  #: added to every timing limit on wall-clock drives
 

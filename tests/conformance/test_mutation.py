@@ -19,7 +19,14 @@ from click.testing import CliRunner
 from exo_hil.can.codec import Codec
 from exo_hil.cli import main as cli_main
 from exo_hil.config import load_config
-from exo_hil.conformance import CATALOG, Harness, Status, SuiteResult, run_suite
+from exo_hil.conformance import (
+    CATALOG,
+    Harness,
+    Status,
+    SuiteResult,
+    SuiteSettings,
+    run_suite,
+)
 from exo_hil.conformance.procs import exo_hil_cmd, short_vbus_dir, spawn, stop
 from exo_hil.keys import installation_key
 from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
@@ -55,7 +62,9 @@ def test_every_defect_has_an_expectation() -> None:
     assert set().union(*EXPECTED.values()) <= ids
 
 
-def run_inprocess(defect: str | None) -> SuiteResult:
+def run_inprocess(
+    defect: str | None, *, only: tuple[str, ...] = (), settings: SuiteSettings | None = None
+) -> SuiteResult:
     cfg = load_config(None, overrides=VIRTUAL_OVERRIDES, environ={})
     codec = Codec.load(cfg.bus.dbc)
     a, b = loopback_pair("mutation", fd=codec.is_fd)
@@ -78,7 +87,9 @@ def run_inprocess(defect: str | None) -> SuiteResult:
             service=exo.poll,
             key=key,
         )
-        return run_suite(h, cfg, channel="mutation", interface="loopback")
+        return run_suite(
+            h, cfg, only=only, settings=settings, channel="mutation", interface="loopback"
+        )
     finally:
         exo.close()
         a.shutdown()
@@ -100,6 +111,18 @@ def test_inprocess_suite_fails_with_the_matching_checks(defect: str | None) -> N
     assert want <= got, f"{defect}: expected {sorted(want)} to fail, failed {sorted(got)}"
     assert got - want <= ALSO, f"{defect}: unrelated failures {sorted(got - want - ALSO)}"
     assert "DRV-DEF-01" in got
+
+
+def test_a_rom_check_that_cannot_move_a_joint_out_is_an_error_that_says_why() -> None:
+    # no pulse: no joint leaves its narrowed window, so ROM-01 cannot be carried out;
+    # that is an ERROR (never a PASS), and its detail says where each joint went
+    settings = SuiteSettings(rom_pulse_nm=0.0, rom_max_cycles=40)
+    suite = run_inprocess(None, only=("ROM-01",), settings=settings)
+    (rom,) = [r for r in suite.results if r.id == "ROM-01"]
+    assert rom.status is Status.ERROR, rom.summary()
+    assert "did not leave the narrowed window [" in rom.detail
+    assert "in 40 cycles of ±0 N·m; it went from " in rom.detail
+    assert "state ENABLED, faults 0x0" in rom.detail
 
 
 # --------------------------------------------------------------------------- CLI
