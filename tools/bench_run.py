@@ -189,6 +189,21 @@ def _cpu_rows(
     return lines
 
 
+def _marginal_line(
+    short_cfg: Config,
+    full: tuple[SessionResult, dict[str, float]],
+    log: Path,
+    label: str,
+    *,
+    relay: bool = False,
+) -> list[str]:
+    """The marginal CPU row of a variant's ``full`` session against a short one of
+    ``short_cfg`` run now, labelled ``label`` (its floor line left out)."""
+    short, _, short_cpu = _cross_process_cpu(short_cfg, log, relay=relay)
+    lines = _cpu_rows((short, short_cpu), full, short_cfg.timing.period_s)
+    return [line.replace("cross-process CPU", label) for line in lines[:1]]
+
+
 class Breakdown:
     """Exclusive wall time per part of the cycle, by wrapping the parts' methods."""
 
@@ -557,29 +572,28 @@ def main() -> int:
         short, _, short_cpu = _cross_process_cpu(short_cfg, tmp / "process-short.mcap")
         cpu_lines = _cpu_rows((short, short_cpu), (rows[0][1], cpu), cfg.timing.period_s)
         if relay_cpu is not None:
-            short_r, _, short_cpu_r = _cross_process_cpu(
-                short_cfg, tmp / "relay-short.mcap", relay=True
+            cpu_lines += _marginal_line(
+                short_cfg, relay_cpu, tmp / "relay-short.mcap", "relay baseline CPU", relay=True
             )
-            relay_lines = _cpu_rows((short_r, short_cpu_r), relay_cpu, cfg.timing.period_s)
-            cpu_lines += [
-                line.replace("cross-process CPU", "relay baseline CPU") for line in relay_lines[:1]
-            ]
         if not args.no_sleep_cpu:
             # the same pair of sessions with no spin (every wait sleeps at once): the CPU
             # the processes need for their work, without what their waits burn
-            keys = {"timing.spin_us": 0.0, "timing.lockstep_spin_max_us": 0.0}
-            s_cfg = load_config(None, overrides={"timing.duration_s": args.duration, **keys})
-            s_short_cfg = load_config(
-                None, overrides={"timing.duration_s": short_cfg.timing.duration_s, **keys}
+            s_cfg, s_short_cfg = (
+                load_config(
+                    None,
+                    overrides={
+                        "timing.duration_s": d,
+                        "timing.spin_us": 0.0,
+                        "timing.lockstep_spin_max_us": 0.0,
+                    },
+                )
+                for d in (args.duration, short_cfg.timing.duration_s)
             )
             s_full, s_wall, s_cpu = _cross_process_cpu(s_cfg, tmp / "sleep.mcap")
-            s_short, _, s_short_cpu = _cross_process_cpu(s_short_cfg, tmp / "sleep-short.mcap")
             print(_row("cross-process, no spin", s_full, s_wall, "the waits sleep"), flush=True)
-            sleep_lines = _cpu_rows((s_short, s_short_cpu), (s_full, s_cpu), cfg.timing.period_s)
-            cpu_lines += [
-                line.replace("cross-process CPU", "the same, no spin: CPU")
-                for line in sleep_lines[:1]
-            ]
+            cpu_lines += _marginal_line(
+                s_short_cfg, (s_full, s_cpu), tmp / "sleep-short.mcap", "the same, no spin: CPU"
+            )
         t0, ticks = time.perf_counter(), host_ticks()
         naive = naive_session(cfg, tmp / "naive.mcap")
         wall = time.perf_counter() - t0
