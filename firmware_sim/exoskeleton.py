@@ -55,7 +55,15 @@ _MAX_CATCH_UP = 50  # realtime: periods of physics run at once before skipping a
 #: in realtime, the frames handled in a row before the physics periods that fell due
 #: are run (a flood of frames would otherwise delay them, and the drives' watchdog)
 _TICK_EVERY_FRAMES = 32
-_SYNC_LOSS_PERIODS = 1.5  # realtime: the physics runs on alone this long after a SYNC
+#: realtime: the physics runs on alone this long after a SYNC. Two periods, not less:
+#: the master's clock counts a cycle late by less than a period as on time (its log
+#: time is the slot's), and one late by a period or more as an overrun that skips its
+#: slots. With the physics alone after 2 T, the drives take no more slew steps between
+#: two SYNCs than the master's log counts periods between them (the periods the
+#: physics runs alone are the slots the master skipped), so the audit of the applied
+#: torque against the rate limit holds; after 1.5 T, a SYNC 1.6 T late (on time for
+#: the master) came after an extra step: two steps in one logged period.
+_SYNC_LOSS_PERIODS = 2.0
 
 
 def _no_bus_send(msgs: object) -> None:
@@ -291,8 +299,14 @@ class VirtualExoskeleton(BusSide):
         if bus is None or self._closed:
             return 0
         if self.clock == "realtime":
-            self._run_due_ticks()
-            timeout_s = min(timeout_s, max(0.0, self._next_free_wall - self._now_wall()))
+            # The physics periods that fell due run after the frames waiting (below): a
+            # SYNC that came while this process was held up is the master's, on time,
+            # and each SYNC starts its own period (run first, they would add steps the
+            # master's log has no period for). The watchdogs still meet a master that
+            # was silent that long: its commands count from the drives' time of the
+            # last period, not from when they are read.
+            wall = self._now_wall()
+            timeout_s = min(timeout_s, max(0.0, self._next_free_wall - wall))
         handled = 0
         realtime = self.clock == "realtime"
         if self._batch_bus is not bus:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import signal
@@ -16,6 +17,8 @@ from pathlib import Path
 import can
 import pytest
 from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from exo_hil.can import open_bus, vbus
 from exo_hil.can.codec import Codec
@@ -221,7 +224,7 @@ def test_realtime_physics_runs_and_watchdog_meets_stalled_controller(codec: Code
         master.collect()
         clock.t += 0.030  # the controller stalls: no SYNC, no command
         exo.poll(0.0)
-        # the physics went on: alone from 1.5 T after the last SYNC, one period per T
+        # the physics went on: alone from 2 T after the last SYNC, one period per T
         assert exo.ticks == 39
         got = master.collect()
         assert {e.node for e in of(got, Emergency)} == set(NODES)
@@ -278,8 +281,15 @@ def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapse
             cycle(0.001)
         before = cycle(0.001)
         ticks = exo.ticks
-        after = cycle(0.0045)  # 4.5 T late: 4 periods ran alone before this SYNC
-        assert exo.ticks - ticks == 5  # the 4 alone and the one this SYNC starts
+        for _ in range(4):  # no SYNC: the drives wake on their own each period
+            t += 0.001
+            fake.t = t
+            exo.poll(0.0)
+        after = cycle(0.0005)  # 4.5 T late: 3 periods ran alone before this SYNC
+        # alone from 2 T after the last SYNC (at 2, 3, 4 T), and the one this SYNC
+        # starts: 4, as many as the master's clock counts (a cycle 3.5 T late skips
+        # 3 slots)
+        assert exo.ticks - ticks == 4
         true = exo.dq[0]
         assert abs(before) > 0.05
         assert abs(after - before) < 0.2 * abs(before)  # no 4x spike
@@ -309,4 +319,104 @@ def test_a_flood_of_frames_does_not_hold_the_realtime_physics(codec: Codec) -> N
         exo.poll(0.0)
         # the periods ran during the burst, not only after it; the watchdog met it
         assert max(seen[:1900]) - start >= 30
+        assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
+
+
+def _master_slots(delays: list[float], period: float) -> list[tuple[float, int]]:
+    """(send time, log slot) of each cycle of a realtime master whose cycle k starts
+    ``delays[k]`` periods after its slot's deadline, by the rule of
+    :class:`~exo_hil.runtime.clock.RealtimeClock`: later than a period is an overrun,
+    whose whole periods are skipped (and count in the log's time)."""
+    out, skipped = [], 0
+    for k, late in enumerate(delays):
+        if late > 1.0:
+            lost = int(late)
+            skipped += lost
+            late -= lost
+        slot = k + skipped
+        out.append(((slot + late) * period, slot))
+    return out
+
+
+_steps_channel = itertools.count()
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    delays=st.lists(st.one_of(st.floats(0.0, 0.99), st.floats(1.0, 4.5)), min_size=30, max_size=60),
+    stalls=st.lists(st.integers(0, 2), min_size=60, max_size=60),
+)
+def test_realtime_drives_take_no_more_slew_steps_than_the_master_logs_periods(
+    codec: Codec, delays: list[float], stalls: list[int]
+) -> None:
+    """Whatever the master's lateness (on time, late by less than a period, overruns)
+    and however the drives' own process is held up (SYNCs waiting for it), the applied
+    torque of two consecutive statuses differs by at most the rate limit times the
+    periods the master's log puts between them: what the report's audit and the
+    session's own check hold the drives to. (With the physics alone from 1.5 T after a
+    SYNC, a SYNC 1.6 T late came after an extra step; with the physics periods that
+    fell due run before the SYNCs that waited, a held-up drive process took steps no
+    period was logged for.)"""
+    period = 0.001
+    with _rig(codec, f"fw-steps-{next(_steps_channel)}") as (master, exo, fake, _):
+        start = fake.t
+        master.command(CW.READY)
+        master.command(CW.ENABLE, ARM)
+        exo.poll(0.0)
+        step = [d.settings.rate_limit_nm_s * period for d in exo.drives]
+        slots = _master_slots(delays, period)
+        statuses: list[list[float]] = [[] for _ in NODES]
+        polled = start
+        behind = 0  # SYNCs waiting for the drives' process
+        for k, (sent, _slot) in enumerate(slots):
+            # the drives wake on their own every half period until this SYNC is sent,
+            # unless their process is held up
+            while polled + period / 2 < sent and not behind:
+                polled += period / 2
+                fake.t = start + polled
+                exo.poll(0.0)
+            sign = 1.0 if (k // 7) % 2 else -1.0  # a target it slews towards at the limit
+            fake.t = start + sent
+            master.command(CW.ENABLE, tuple(sign * 0.3 for _ in NODES))
+            master.sync()
+            behind += 1
+            if behind > stalls[k]:  # the drives handle what waited, a little later
+                polled = sent + 0.1 * period
+                fake.t = start + polled
+                exo.poll(0.0)
+                behind = 0
+            for msg in master.collect():
+                if isinstance(msg, DriveStatus):
+                    statuses[NODES.index(msg.node)].append(msg.torque_nm)
+        fake.t = start + slots[-1][0] + 0.1 * period
+        exo.poll(0.0)
+        for msg in master.collect():
+            if isinstance(msg, DriveStatus):
+                statuses[NODES.index(msg.node)].append(msg.torque_nm)
+        assert all(d.state is DriveState.ENABLED for d in exo.drives)  # no watchdog here
+        log_slots = [slot for _sent, slot in slots]
+        for i, got in enumerate(statuses):
+            assert len(got) == len(slots)  # one status a SYNC, nothing else
+            for k in range(1, len(got)):
+                gap = log_slots[k] - log_slots[k - 1]
+                assert abs(got[k] - got[k - 1]) <= step[i] * gap + 1e-9, (i, k, gap)
+
+
+def test_a_held_up_drive_process_still_meets_a_silent_master_with_its_watchdog(
+    codec: Codec,
+) -> None:
+    """The frames that waited for the drives' process run before the physics periods
+    that fell due, but the watchdogs look at the time first: a master silent for longer
+    than the timeout is not excused by the command it sends once it is back (a command
+    counts from the drives' time of their last period, not from when it is read)."""
+    with _rig(codec, "fw-held-up") as (master, exo, fake, _):
+        master.command(CW.READY)
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        exo.poll(0.0)
+        timeout = exo.drives[0].settings.watchdog_timeout_s
+        fake.t += timeout + 0.005  # both processes held up; the master speaks first
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        exo.poll(0.0)
         assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
