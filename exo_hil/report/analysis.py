@@ -303,6 +303,12 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         # master, lost frames) may differ by n steps -- the step between consecutive
         # commands is still one, as the master sends one command per cycle
         periods = _periods_between(frames.applied_t_ns[i], cfg.timing.period_s)
+        # a drive out of ENABLED that reports zero torque took it off at once (STO, the
+        # stop mode of DISABLED, READY and FAULT): the safe direction, not a slew step
+        state = frames.state[i] if i < len(frames.state) else np.zeros(0, dtype=np.int64)
+        off = np.zeros(len(da), dtype=bool)
+        if len(state) == len(a) and len(a) > 1:
+            off = (state[1:] != int(DriveState.ENABLED)) & (a[1:] == 0.0)
         motion = _motion_audit(cfg, codec, frames, i)
         audit.append(
             JointAudit(
@@ -318,7 +324,7 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
                 max_abs_applied_du=float(np.max(np.abs(da))),
                 violations_applied=int(
                     np.sum(np.abs(a) > u_lim + AUDIT_TOL)
-                    + np.sum(np.abs(da) > du_lim * periods + AUDIT_TOL)
+                    + np.sum((np.abs(da) > du_lim * periods + AUDIT_TOL) & ~off)
                 ),
                 **motion,
             )

@@ -141,3 +141,71 @@ def test_a_watchdog_after_the_masters_overruns_names_the_host_as_the_likely_caus
     assert Session._stall_hint(fake, SessionError("x")) == ""  # type: ignore[arg-type]
     fake._faults = [FaultBits(0), FaultBits(0)]
     assert Session._stall_hint(fake, DriveFaultError("x")) == ""  # type: ignore[arg-type]
+
+
+def test_a_fault_report_sent_while_the_master_stalled_is_logged_at_its_own_period(
+    vbus_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The master stalls 40 ms in the run: the drives' watchdog trips, they ramp their
+    torque to zero at the rate limit and report the fault at once. The master reads
+    that report after the stall, in the cycle that overran: logged at that cycle's
+    period, it came "one period" after the last status with the several slew steps
+    the drives took meanwhile, and the report's audit failed drives that kept their
+    rate limit. Logged at the wall-clock period it is read in, the audit passes."""
+    from exo_hil.report.analysis import analyze
+    from exo_hil.report.logfile import read_log
+    from exo_hil.runtime import runner
+
+    real = runner.build_controller
+
+    def stalling(cfg: object) -> object:
+        ctl = real(cfg)  # type: ignore[arg-type]
+        update, calls = ctl.update, [0]
+
+        def update_with_a_stall(obs: object) -> object:
+            calls[0] += 1
+            if calls[0] == 150:
+                time.sleep(0.040)
+            return update(obs)  # type: ignore[arg-type]
+
+        ctl.update = update_with_a_stall  # type: ignore[method-assign]
+        return ctl
+
+    monkeypatch.setattr(runner, "build_controller", stalling)
+    cfg = load_config(
+        None,
+        overrides={
+            "bus.channel": "vcan-rtstall",
+            "timing.clock": "realtime",
+            "timing.duration_s": 0.5,
+        },
+        environ={},
+    )
+    path = tmp_path / "stall.mcap"
+    result = run_session(cfg, RunOptions(log_path=path, sim="process"))
+    assert result.exit_code == 4 and "WATCHDOG" in result.reason, result.reason
+    analysis = analyze(read_log(path))
+    assert any(a.max_abs_applied > 0.05 for a in analysis.audit)  # a ramp to audit
+    assert analysis.violations == 0, [
+        (a.joint, a.violations_applied) for a in analysis.audit if a.violations_applied
+    ]
+
+
+def test_a_frame_read_after_a_stall_in_its_cycle_gets_the_wall_clock_period() -> None:
+    """What the recorder stamps frames with: the cycle's period, or in realtime the
+    period the wall clock is in once that is later (a cycle that overran)."""
+    from types import SimpleNamespace
+
+    from exo_hil.runtime.session_cycle import SessionCycle
+
+    clock = RealtimeClock(0.001)
+    clock.start()
+    clock.wait_cycle(0)
+    fake = SimpleNamespace(clock=clock, cycle=0, period_s=0.001, _t0_ns=0)
+    assert SessionCycle.frame_ns(fake) == 0  # type: ignore[arg-type]  # in its own period
+    time.sleep(0.0105)  # the cycle stalls ~10 periods before it reads its frames
+    assert 10_000_000 <= SessionCycle.frame_ns(fake) <= 13_000_000  # type: ignore[arg-type]
+    assert SessionCycle.now_ns(fake) == 0  # type: ignore[arg-type]  # its records: its period
+    # lockstep: no wall clock, the cycle's period
+    lock = SimpleNamespace(clock=LockstepClock(0.001), cycle=7, period_s=0.001, _t0_ns=5)
+    assert SessionCycle.frame_ns(lock) == 5 + 7_000_000  # type: ignore[arg-type]
