@@ -362,13 +362,20 @@ class VirtualExoskeleton(BusSide):
             due = _MAX_CATCH_UP
         self._free_since_sync = True
         now = self._t = wall - self._wall0
+        # a new fault is reported at once, once these periods have run: they run now
+        # in a burst when this process was held up, and a status from inside the burst
+        # would reach the master in the same period as the one after it, with the slew
+        # steps between them in no period of the master's log
+        before = [d.faults for d in self.drives]
         for _ in range(due):
             self._advance()
             for d in self.drives:
-                faults = d.faults
                 d.tick(now)
-                if d.faults != faults:
-                    d.outbox.append(d.status())  # a new fault is reported at once
+            self._collect()
+        changed = [d for d, f in zip(self.drives, before, strict=True) if d.faults != f]
+        if changed:
+            for d in changed:
+                d.outbox.append(d.status())
             self._collect()
 
     def run(self, stop: threading.Event | None = None) -> None:

@@ -420,3 +420,33 @@ def test_a_held_up_drive_process_still_meets_a_silent_master_with_its_watchdog(
         master.sync()
         exo.poll(0.0)
         assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
+
+
+def test_a_fault_found_in_a_burst_of_late_periods_is_reported_once_they_have_run(
+    codec: Codec,
+) -> None:
+    """Both processes held up 30 ms: the drives, back, run the 28 periods that fell due
+    at once; their watchdog trips inside that burst and they ramp towards zero. The
+    fault is reported after the burst, with the torque it ended on: a status from
+    inside it would reach the master in the same period as the next SYNC's, many slew
+    steps apart (what the report's audit read as a rate violation)."""
+    cfg = make_config(**{"drives.stop_mode": "ss1"})
+    with _rig(codec, "fw-burst", cfg=cfg) as (master, exo, fake, _):
+        master.command(CW.READY)
+        master.command(CW.ENABLE, ARM)
+        for _ in range(30):  # the torque ramps up to ARM and holds
+            fake.t += 0.001
+            master.command(CW.ENABLE, ARM)
+            master.sync()
+            exo.poll(0.0)
+        master.collect()
+        step = exo.drives[0].settings.rate_limit_nm_s * 0.001
+        fake.t += 0.030
+        exo.poll(0.0)  # the burst: watchdog, then the ramp
+        master.sync()  # the master is back in the same period
+        exo.poll(0.0)
+        sts = [m for m in master.collect() if isinstance(m, DriveStatus) and m.node == 1]
+        assert len(sts) == 2, sts  # the burst's report, then the SYNC's
+        assert sts[0].faults & FaultBits.WATCHDOG
+        assert abs(sts[0].torque_nm) < 0.3 - 3 * step  # the ramp ran in the burst
+        assert abs(sts[1].torque_nm - sts[0].torque_nm) <= step + 1e-9
