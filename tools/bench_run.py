@@ -104,7 +104,7 @@ def naive_session(cfg: Config, log: Path) -> SessionResult:
     session = Session(
         cfg, master, build_controller(cfg), recorder, make_clock("lockstep", cfg.timing.period_s)
     )
-    recorder.use_clock(session.frame_ns)
+    recorder.use_clock(session.now_ns)
     try:
         return session.run()
     finally:

@@ -259,6 +259,31 @@ def _periods_between(t_ns: NDArray[np.int64], period_s: float) -> FloatArray | f
     return np.maximum(1.0, np.ceil(gaps - 0.25))  # 1.1 periods apart: still one step
 
 
+def _rate_audit(
+    applied: FloatArray, t_ns: NDArray[np.int64], state: NDArray[np.int64], period_s: float
+) -> tuple[FloatArray, FloatArray | float, NDArray[np.bool_]]:
+    """(Δ applied torque, periods, judged) of the status pairs the rate limit is held
+    against: each node's first status of each log time (a cycle's period), and the
+    pairs of them in which the drive did not take its torque off.
+
+    A cycle reads the answer to its SYNC, and in realtime, after the drives were left
+    without SYNCs for a while (a stalled master), also the fault report they sent at
+    once, ramped periods after the answer: the master's log gives both the cycle's
+    time, which says nothing of the steps between them; the next cycle's answer does.
+    A drive out of ENABLED that reports zero torque took it off at once (STO, the stop
+    mode of DISABLED, READY and FAULT): the safe direction, not a slew step."""
+    first = np.ones(len(applied), dtype=bool)
+    if len(applied) > 1:
+        first[1:] = np.diff(t_ns) != 0
+    a, t = applied[first], t_ns[first]
+    da = np.diff(a) if len(a) > 1 else np.zeros(1)
+    judged = np.ones(len(da), dtype=bool)
+    if len(state) == len(applied) and len(a) > 1:
+        st = state[first]
+        judged = ~((st[1:] != int(DriveState.ENABLED)) & (a[1:] == 0.0))
+    return da, _periods_between(t, period_s), judged
+
+
 def _motion_audit(cfg: Config, codec: Codec, frames: Any, i: int) -> dict[str, Any]:
     """Range of motion and speed of joint ``i`` from its enabled statuses: the fields
     of :class:`JointAudit` they give (a tolerance of one resolution step of each
@@ -302,13 +327,10 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         # the drives apply one step per period: two statuses n periods apart (a stalled
         # master, lost frames) may differ by n steps -- the step between consecutive
         # commands is still one, as the master sends one command per cycle
-        periods = _periods_between(frames.applied_t_ns[i], cfg.timing.period_s)
-        # a drive out of ENABLED that reports zero torque took it off at once (STO, the
-        # stop mode of DISABLED, READY and FAULT): the safe direction, not a slew step
         state = frames.state[i] if i < len(frames.state) else np.zeros(0, dtype=np.int64)
-        off = np.zeros(len(da), dtype=bool)
-        if len(state) == len(a) and len(a) > 1:
-            off = (state[1:] != int(DriveState.ENABLED)) & (a[1:] == 0.0)
+        rate_da, periods, judged = _rate_audit(
+            a, frames.applied_t_ns[i], state, cfg.timing.period_s
+        )
         motion = _motion_audit(cfg, codec, frames, i)
         audit.append(
             JointAudit(
@@ -324,7 +346,7 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
                 max_abs_applied_du=float(np.max(np.abs(da))),
                 violations_applied=int(
                     np.sum(np.abs(a) > u_lim + AUDIT_TOL)
-                    + np.sum((np.abs(da) > du_lim * periods + AUDIT_TOL) & ~off)
+                    + np.sum((np.abs(rate_da) > du_lim * periods + AUDIT_TOL) & judged)
                 ),
                 **motion,
             )

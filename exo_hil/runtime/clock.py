@@ -56,10 +56,6 @@ class Clock(Protocol):
         """The period in which cycle ``k`` runs (``k`` plus the periods lost to overruns)."""
         ...
 
-    def slot_now(self) -> int:
-        """The wall-clock period the time is in now; -1 without a wall clock."""
-        ...
-
 
 class LockstepClock:
     """Cycles start as soon as the previous one is done (deterministic sessions)."""
@@ -81,10 +77,6 @@ class LockstepClock:
     def slot(self, k: int) -> int:
         """Cycle ``k`` is period ``k``: none is ever lost."""
         return k
-
-    def slot_now(self) -> int:
-        """No wall clock: -1 (the cycle's own period is the time)."""
-        return -1
 
 
 class RealtimeClock:
@@ -133,12 +125,6 @@ class RealtimeClock:
         """The wall-clock period of cycle ``k``: after an overrun the lost periods count,
         so the log's time shows a stall of the master as the gap it was."""
         return k + self.skipped
-
-    def slot_now(self) -> int:
-        """The wall-clock period the time is in now (-1 before :meth:`start`)."""
-        if self._t0 == 0.0:
-            return -1
-        return int((time.perf_counter() - self._t0) / self.period_s)
 
 
 def wait_spin(spin_us: float, lockstep_spin_max_us: float, clock: str) -> tuple[float, float]:

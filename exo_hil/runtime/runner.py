@@ -421,7 +421,7 @@ def run_session(
                 progress=progress,
             )
             if isinstance(recorder, SessionRecorder):
-                recorder.use_clock(session.frame_ns)
+                recorder.use_clock(session.now_ns)
             with (
                 _signals_to(session.interrupt),
                 realtime_scheduling(cfg, "master"),

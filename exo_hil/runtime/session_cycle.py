@@ -161,16 +161,6 @@ class SessionCycle:
         realtime the periods lost to overruns count too)."""
         return self._t0_ns + round((self.cycle + self.clock.skipped) * self.period_s * 1e9)
 
-    def frame_ns(self) -> int:
-        """Log time of a frame sent or received now: :meth:`now_ns`, or in realtime the
-        wall-clock period it is in when that is later (a cycle that overran receives
-        its drives' frames, a fault report sent while the master was held up among
-        them, periods after its own: logged at its period, they would seem to come
-        that many periods early, and the audit would count one period for all the
-        slew steps the drives took meanwhile)."""
-        slot = max(self.cycle + self.clock.skipped, self.clock.slot_now())
-        return self._t0_ns + round(slot * self.period_s * 1e9)
-
     def event(self, level: str, message: str, *, echo: bool = True) -> None:
         """Record an event in the log, the result and (``echo``) the Python log.
 

@@ -172,3 +172,31 @@ def test_foreign_frames_are_read_as_received_and_are_not_commands(tmp_path: Path
     assert log.undecodable == {}
     audit = frame_audit(log, codec, [1])
     assert audit.commands == 1 and np.allclose(audit.commanded[0], [0.5], atol=1e-6)
+
+
+def test_the_rate_audit_judges_each_cycles_first_status_and_not_a_torque_taken_off() -> None:
+    """Which status pairs the applied-torque rate limit is held against (0.02 N·m a
+    period here): the first status of each log time, and not a drive out of ENABLED
+    reporting zero torque (STO)."""
+    from exo_hil.can.messages import DriveState
+    from exo_hil.report.analysis import _rate_audit
+
+    ms = 1_000_000
+    enabled, fault = int(DriveState.ENABLED), int(DriveState.FAULT)
+
+    def violations(u: list[float], t_ms: list[int], states: list[int]) -> int:
+        da, periods, judged = _rate_audit(
+            np.array(u), np.array(t_ms, dtype=np.int64) * ms, np.array(states), 0.001
+        )
+        return int(np.sum((np.abs(da) > 0.02 * periods + 1e-9) & judged))
+
+    # a cycle's answer, then the fault report read in the same cycle (three steps of
+    # ramp later, in no period of the log), then the next cycle's answer 42 periods on
+    u, t = [0.173, 0.173, 0.113, 0.02], [0, 1, 1, 43]
+    assert violations(u, t, [enabled, enabled, fault, fault]) == 0
+    # ... the same steps between two cycles' first statuses are a violation
+    assert violations(u, [0, 1, 2, 43], [enabled, enabled, fault, fault]) == 1
+    # a torque taken off at once out of ENABLED; not while ENABLED
+    assert violations([0.2, 0.0], [0, 1], [enabled, fault]) == 0
+    assert violations([0.2, 0.0], [0, 1], [enabled, enabled]) == 1
+    assert violations([0.2, 0.1], [0, 1], [enabled, fault]) == 1  # not to zero: a step

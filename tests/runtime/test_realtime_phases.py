@@ -143,41 +143,60 @@ def test_a_watchdog_after_the_masters_overruns_names_the_host_as_the_likely_caus
     assert Session._stall_hint(fake, DriveFaultError("x")) == ""  # type: ignore[arg-type]
 
 
-def test_a_fault_report_sent_while_the_master_stalled_is_logged_at_its_own_period(
-    vbus_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize("where", ["controller", "reading the statuses"])
+def test_a_master_stall_with_a_watchdog_fault_audits_clean(
+    where: str, vbus_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The master stalls 40 ms in the run: the drives' watchdog trips, they ramp their
-    torque to zero at the rate limit and report the fault at once. The master reads
-    that report after the stall, in the cycle that overran: logged at that cycle's
-    period, it came "one period" after the last status with the several slew steps
-    the drives took meanwhile, and the report's audit failed drives that kept their
-    rate limit. Logged at the wall-clock period it is read in, the audit passes."""
+    """The master stalls 40 ms in the run (in its controller, or before it reads its
+    drives' answers): the drives' watchdog trips, they ramp their torque to zero at the
+    rate limit (SS1) and report the fault at once. The report's audit must see that
+    they kept the rate limit: the fault report the master reads in the same cycle as
+    an answer to a SYNC has that cycle's log time and says nothing of the steps
+    between them (the next cycle's answer does), and a drive that takes its torque off
+    out of ENABLED (STO) takes no slew step. The deterministic half:
+    ``tests/runtime/test_frame_audit.py``'s rate-audit test."""
+    from exo_hil.profiles.exo_master import DriveMaster
     from exo_hil.report.analysis import analyze
     from exo_hil.report.logfile import read_log
     from exo_hil.runtime import runner
 
-    real = runner.build_controller
+    calls = [0]
 
-    def stalling(cfg: object) -> object:
-        ctl = real(cfg)  # type: ignore[arg-type]
-        update, calls = ctl.update, [0]
+    def stall() -> None:
+        calls[0] += 1
+        if calls[0] == 400:
+            time.sleep(0.040)
 
-        def update_with_a_stall(obs: object) -> object:
-            calls[0] += 1
-            if calls[0] == 150:
-                time.sleep(0.040)
-            return update(obs)  # type: ignore[arg-type]
+    if where == "controller":
+        real = runner.build_controller
 
-        ctl.update = update_with_a_stall  # type: ignore[method-assign]
-        return ctl
+        def stalling(cfg: object) -> object:
+            ctl = real(cfg)  # type: ignore[arg-type]
+            update = ctl.update
 
-    monkeypatch.setattr(runner, "build_controller", stalling)
+            def update_with_a_stall(obs: object) -> object:
+                stall()
+                return update(obs)  # type: ignore[arg-type]
+
+            ctl.update = update_with_a_stall  # type: ignore[method-assign]
+            return ctl
+
+        monkeypatch.setattr(runner, "build_controller", stalling)
+    else:
+        collect = DriveMaster.collect_statuses
+
+        def collect_after_a_stall(self: DriveMaster, timeout_s: float) -> object:
+            stall()
+            return collect(self, timeout_s)
+
+        monkeypatch.setattr(DriveMaster, "collect_statuses", collect_after_a_stall)
     cfg = load_config(
         None,
         overrides={
             "bus.channel": "vcan-rtstall",
             "timing.clock": "realtime",
-            "timing.duration_s": 0.5,
+            "timing.duration_s": 0.8,
+            "drives.stop_mode": "ss1",
         },
         environ={},
     )
@@ -189,23 +208,3 @@ def test_a_fault_report_sent_while_the_master_stalled_is_logged_at_its_own_perio
     assert analysis.violations == 0, [
         (a.joint, a.violations_applied) for a in analysis.audit if a.violations_applied
     ]
-
-
-def test_a_frame_read_after_a_stall_in_its_cycle_gets_the_wall_clock_period() -> None:
-    """What the recorder stamps frames with: the cycle's period, or in realtime the
-    period the wall clock is in once that is later (a cycle that overran)."""
-    from types import SimpleNamespace
-
-    from exo_hil.runtime.session_cycle import SessionCycle
-
-    clock = RealtimeClock(0.001)
-    clock.start()
-    clock.wait_cycle(0)
-    fake = SimpleNamespace(clock=clock, cycle=0, period_s=0.001, _t0_ns=0)
-    assert SessionCycle.frame_ns(fake) == 0  # type: ignore[arg-type]  # in its own period
-    time.sleep(0.0105)  # the cycle stalls ~10 periods before it reads its frames
-    assert 10_000_000 <= SessionCycle.frame_ns(fake) <= 13_000_000  # type: ignore[arg-type]
-    assert SessionCycle.now_ns(fake) == 0  # type: ignore[arg-type]  # its records: its period
-    # lockstep: no wall clock, the cycle's period
-    lock = SimpleNamespace(clock=LockstepClock(0.001), cycle=7, period_s=0.001, _t0_ns=5)
-    assert SessionCycle.frame_ns(lock) == 5 + 7_000_000  # type: ignore[arg-type]
