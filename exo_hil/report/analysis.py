@@ -262,26 +262,25 @@ def _periods_between(t_ns: NDArray[np.int64], period_s: float) -> FloatArray | f
 def _rate_audit(
     applied: FloatArray, t_ns: NDArray[np.int64], state: NDArray[np.int64], period_s: float
 ) -> tuple[FloatArray, FloatArray | float, NDArray[np.bool_]]:
-    """(Δ applied torque, periods, judged) of the status pairs the rate limit is held
-    against: each node's first status of each log time (a cycle's period), and the
-    pairs of them in which the drive did not take its torque off.
+    """(Δ applied torque, periods, judged) of each pair of consecutive statuses of a
+    node: the rate limit is held against the judged ones.
 
-    A cycle reads the answer to its SYNC, and in realtime, after the drives were left
-    without SYNCs for a while (a stalled master), also the fault report they sent at
-    once, ramped periods after the answer: the master's log gives both the cycle's
-    time, which says nothing of the steps between them; the next cycle's answer does.
-    A drive out of ENABLED that reports zero torque took it off at once (STO, the stop
-    mode of DISABLED, READY and FAULT): the safe direction, not a slew step."""
-    first = np.ones(len(applied), dtype=bool)
-    if len(applied) > 1:
-        first[1:] = np.diff(t_ns) != 0
-    a, t = applied[first], t_ns[first]
-    da = np.diff(a) if len(a) > 1 else np.zeros(1)
+    Not judged, when the later status is out of ENABLED: a pair read in the same cycle
+    (one log time), and a torque taken off. A drive that stops reports its new state
+    at once, without a SYNC; in realtime, after a stall of its master, that report
+    comes with the periods of ramp the drive ran meanwhile, and the master may read it
+    in the cycle of an answer to a SYNC: both then have the cycle's log time, which
+    says nothing of the steps between them (the next cycle's status does: it is judged
+    against the report). A drive out of ENABLED that reports zero torque took it off at
+    once (STO, the stop mode of DISABLED, READY and FAULT): the safe direction, not a
+    slew step."""
+    da = np.diff(applied) if len(applied) > 1 else np.zeros(1)
     judged = np.ones(len(da), dtype=bool)
-    if len(state) == len(applied) and len(a) > 1:
-        st = state[first]
-        judged = ~((st[1:] != int(DriveState.ENABLED)) & (a[1:] == 0.0))
-    return da, _periods_between(t, period_s), judged
+    if len(state) == len(applied) and len(applied) > 1:
+        stopping = state[1:] != int(DriveState.ENABLED)
+        same_cycle = np.diff(t_ns) == 0
+        judged = ~(stopping & (same_cycle | (applied[1:] == 0.0)))
+    return da, _periods_between(t_ns, period_s), judged
 
 
 def _motion_audit(cfg: Config, codec: Codec, frames: Any, i: int) -> dict[str, Any]:

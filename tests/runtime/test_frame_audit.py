@@ -174,15 +174,15 @@ def test_foreign_frames_are_read_as_received_and_are_not_commands(tmp_path: Path
     assert audit.commands == 1 and np.allclose(audit.commanded[0], [0.5], atol=1e-6)
 
 
-def test_the_rate_audit_judges_each_cycles_first_status_and_not_a_torque_taken_off() -> None:
+def test_the_rate_audit_leaves_out_a_stopping_drives_reports_of_one_cycle() -> None:
     """Which status pairs the applied-torque rate limit is held against (0.02 N·m a
-    period here): the first status of each log time, and not a drive out of ENABLED
-    reporting zero torque (STO)."""
+    period here): all, but those whose later status is out of ENABLED and was read in
+    the same cycle, or reports zero torque (STO)."""
     from exo_hil.can.messages import DriveState
     from exo_hil.report.analysis import _rate_audit
 
     ms = 1_000_000
-    enabled, fault = int(DriveState.ENABLED), int(DriveState.FAULT)
+    on, fault = int(DriveState.ENABLED), int(DriveState.FAULT)
 
     def violations(u: list[float], t_ms: list[int], states: list[int]) -> int:
         da, periods, judged = _rate_audit(
@@ -191,12 +191,19 @@ def test_the_rate_audit_judges_each_cycles_first_status_and_not_a_torque_taken_o
         return int(np.sum((np.abs(da) > 0.02 * periods + 1e-9) & judged))
 
     # a cycle's answer, then the fault report read in the same cycle (three steps of
-    # ramp later, in no period of the log), then the next cycle's answer 42 periods on
-    u, t = [0.173, 0.173, 0.113, 0.02], [0, 1, 1, 43]
-    assert violations(u, t, [enabled, enabled, fault, fault]) == 0
-    # ... the same steps between two cycles' first statuses are a violation
-    assert violations(u, [0, 1, 2, 43], [enabled, enabled, fault, fault]) == 1
+    # ramp later, in no period of the log), then the next cycle's status 42 periods on
+    u = [0.173, 0.173, 0.113, 0.02]
+    assert violations(u, [0, 1, 1, 43], [on, on, fault, fault]) == 0
+    # the same steps a period apart are a violation, and so is the next status when
+    # it is more than the periods allow from the report
+    assert violations(u, [0, 1, 2, 43], [on, on, fault, fault]) == 1
+    assert violations([0.173, 0.113, 0.0], [0, 0, 1], [on, fault, fault]) == 0
+    assert violations([0.173, 0.113, 0.05], [0, 0, 1], [on, fault, fault]) == 1
+    # while ENABLED, two statuses of one cycle (an answer read late, then the cycle's
+    # own) are judged as a period apart
+    assert violations([0.10, 0.12, 0.14], [0, 1, 1], [on, on, on]) == 0
+    assert violations([0.10, 0.12, 0.16], [0, 1, 1], [on, on, on]) == 1
     # a torque taken off at once out of ENABLED; not while ENABLED
-    assert violations([0.2, 0.0], [0, 1], [enabled, fault]) == 0
-    assert violations([0.2, 0.0], [0, 1], [enabled, enabled]) == 1
-    assert violations([0.2, 0.1], [0, 1], [enabled, fault]) == 1  # not to zero: a step
+    assert violations([0.2, 0.0], [0, 1], [on, fault]) == 0
+    assert violations([0.2, 0.0], [0, 1], [on, on]) == 1
+    assert violations([0.2, 0.1], [0, 1], [on, fault]) == 1  # not to zero: a step
