@@ -121,6 +121,13 @@ def format_report(analyses: list[Analysis]) -> str:
             f"  {w}" for w in chatter_warnings(a.joints, a.du_at_limit_share, a.du_sign_flip_share)
         ]
         lines.append(f"  limit violations: {a.violations} -> {a.verdict}")
+        if a.clock == "realtime":
+            lines.append(
+                "  (realtime: the applied torque's rate is audited while the drives are"
+                " ENABLED; a stopping drive ramps on its own clock and reports a fault at"
+                " once, which a held-up master reads periods late: the stop ramps are"
+                " proven by `exo-hil conformance` (SM-QS-01))"
+            )
         if a.verdict == "NO DATA":
             lines.append("  (no torque command frame in the log: nothing to audit)")
         elif a.verdict == "INCOMPLETE" and not a.corrupt:

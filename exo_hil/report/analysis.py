@@ -114,6 +114,9 @@ class Analysis:
     #: Δu sign flips (:func:`exo_hil.metrics.chatter`)
     du_at_limit_share: list[float] = field(default_factory=list)
     du_sign_flip_share: list[float] = field(default_factory=list)
+    #: the session's clock (``timing.clock``): in realtime the applied torque's rate is
+    #: audited while the drives are ENABLED (:func:`_rate_audit`)
+    clock: str = "lockstep"
 
     @property
     def violations(self) -> int:
@@ -190,6 +193,7 @@ class Analysis:
             "drives": self.drives,
             "drives_simulated": self.drives_simulated,
             "period_s": self.period_s,
+            "clock": self.clock,
             "du_at_limit_share": self.du_at_limit_share,
             "du_sign_flip_share": self.du_sign_flip_share,
             "chattering": Chatter(self.du_at_limit_share, self.du_sign_flip_share).chattering(),
@@ -260,26 +264,40 @@ def _periods_between(t_ns: NDArray[np.int64], period_s: float) -> FloatArray | f
 
 
 def _rate_audit(
-    applied: FloatArray, t_ns: NDArray[np.int64], state: NDArray[np.int64], period_s: float
+    applied: FloatArray,
+    t_ns: NDArray[np.int64],
+    state: NDArray[np.int64],
+    period_s: float,
+    *,
+    sto: bool,
+    realtime: bool,
 ) -> tuple[FloatArray, FloatArray | float, NDArray[np.bool_]]:
     """(Δ applied torque, periods, judged) of each pair of consecutive statuses of a
     node: the rate limit is held against the judged ones.
 
-    Not judged, when the later status is out of ENABLED: a pair read in the same cycle
-    (one log time), and a torque taken off. A drive that stops reports its new state
-    at once, without a SYNC; in realtime, after a stall of its master, that report
-    comes with the periods of ramp the drive ran meanwhile, and the master may read it
-    in the cycle of an answer to a SYNC: both then have the cycle's log time, which
-    says nothing of the steps between them (the next cycle's status does: it is judged
-    against the report). A drive out of ENABLED that reports zero torque took it off at
-    once (STO, the stop mode of DISABLED, READY and FAULT): the safe direction, not a
-    slew step."""
+    ``realtime``: only the pairs whose later status is ENABLED. An enabled drive
+    answers each SYNC, and takes no more slew steps between two answers than the log
+    counts periods between them. A stopping drive ramps on its own clock, and reports
+    a new fault at once, without a SYNC: its master, held up (the stall that tripped
+    the watchdog), reads that report periods late, in whatever cycle it is in, and
+    the log says nothing of the periods of ramp between it and the next status. The
+    stop ramps are proven where the time is exact: the conformance suite's SM-QS-01,
+    and lockstep logs, whose pairs are all judged.
+
+    ``sto`` (``drives.stop_mode = "sto"``): a drive in DISABLED, READY or FAULT that
+    reports zero torque took it off at once, as that stop mode does: the safe
+    direction, not a slew step (a quick stop, and SS1, ramp)."""
     da = np.diff(applied) if len(applied) > 1 else np.zeros(1)
     judged = np.ones(len(da), dtype=bool)
     if len(state) == len(applied) and len(applied) > 1:
-        stopping = state[1:] != int(DriveState.ENABLED)
-        same_cycle = np.diff(t_ns) == 0
-        judged = ~(stopping & (same_cycle | (applied[1:] == 0.0)))
+        later = state[1:]
+        if realtime:
+            judged = later == int(DriveState.ENABLED)
+        if sto:
+            off = np.isin(
+                later, [int(DriveState.DISABLED), int(DriveState.READY), int(DriveState.FAULT)]
+            )
+            judged &= ~(off & (applied[1:] == 0.0))
     return da, _periods_between(t_ns, period_s), judged
 
 
@@ -328,7 +346,12 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         # commands is still one, as the master sends one command per cycle
         state = frames.state[i] if i < len(frames.state) else np.zeros(0, dtype=np.int64)
         rate_da, periods, judged = _rate_audit(
-            a, frames.applied_t_ns[i], state, cfg.timing.period_s
+            a,
+            frames.applied_t_ns[i],
+            state,
+            cfg.timing.period_s,
+            sto=cfg.drives.stop_mode == "sto",
+            realtime=cfg.timing.clock == "realtime",
         )
         motion = _motion_audit(cfg, codec, frames, i)
         audit.append(
@@ -402,6 +425,7 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         drives=bus.get("drives", ""),
         drives_simulated=None if simulated is None else simulated == "true",
         period_s=cfg.timing.period_s,
+        clock=cfg.timing.clock,
         du_at_limit_share=at_limit,
         du_sign_flip_share=flips,
     )

@@ -174,36 +174,48 @@ def test_foreign_frames_are_read_as_received_and_are_not_commands(tmp_path: Path
     assert audit.commands == 1 and np.allclose(audit.commanded[0], [0.5], atol=1e-6)
 
 
-def test_the_rate_audit_leaves_out_a_stopping_drives_reports_of_one_cycle() -> None:
-    """Which status pairs the applied-torque rate limit is held against (0.02 N·m a
-    period here): all, but those whose later status is out of ENABLED and was read in
-    the same cycle, or reports zero torque (STO)."""
+def test_which_status_pairs_the_rate_audit_judges() -> None:
+    """The applied-torque rate limit (0.02 N·m a period here) is held against every
+    pair of consecutive statuses of a lockstep log, but a torque taken off at once by
+    a drive whose stop mode is STO; in a realtime log against the pairs whose later
+    status is ENABLED."""
     from exo_hil.can.messages import DriveState
     from exo_hil.report.analysis import _rate_audit
 
     ms = 1_000_000
-    on, fault = int(DriveState.ENABLED), int(DriveState.FAULT)
+    on, fault, quick = int(DriveState.ENABLED), int(DriveState.FAULT), int(DriveState.QUICK_STOP)
 
-    def violations(u: list[float], t_ms: list[int], states: list[int]) -> int:
+    def violations(
+        u: list[float], t_ms: list[int], states: list[int], *, sto: bool = True, rt: bool = False
+    ) -> int:
         da, periods, judged = _rate_audit(
-            np.array(u), np.array(t_ms, dtype=np.int64) * ms, np.array(states), 0.001
+            np.array(u),
+            np.array(t_ms, dtype=np.int64) * ms,
+            np.array(states),
+            0.001,
+            sto=sto,
+            realtime=rt,
         )
         return int(np.sum((np.abs(da) > 0.02 * periods + 1e-9) & judged))
 
-    # a cycle's answer, then the fault report read in the same cycle (three steps of
-    # ramp later, in no period of the log), then the next cycle's status 42 periods on
-    u = [0.173, 0.173, 0.113, 0.02]
-    assert violations(u, [0, 1, 1, 43], [on, on, fault, fault]) == 0
-    # the same steps a period apart are a violation, and so is the next status when
-    # it is more than the periods allow from the report
-    assert violations(u, [0, 1, 2, 43], [on, on, fault, fault]) == 1
-    assert violations([0.173, 0.113, 0.0], [0, 0, 1], [on, fault, fault]) == 0
-    assert violations([0.173, 0.113, 0.05], [0, 0, 1], [on, fault, fault]) == 1
-    # while ENABLED, two statuses of one cycle (an answer read late, then the cycle's
-    # own) are judged as a period apart
-    assert violations([0.10, 0.12, 0.14], [0, 1, 1], [on, on, on]) == 0
-    assert violations([0.10, 0.12, 0.16], [0, 1, 1], [on, on, on]) == 1
-    # a torque taken off at once out of ENABLED; not while ENABLED
+    # two steps in one period, and one in one: enabled, then in a quick stop
+    u, t = [0.10, 0.14, 0.12], [0, 1, 2]
+    assert violations(u, t, [on, on, on]) == 1
+    assert violations(u, t, [on, on, on], rt=True) == 1
+    assert violations([0.14, 0.10, 0.06], t, [on, quick, quick]) == 2
+    # realtime: a stopping drive's report, read periods late, is not judged
+    assert violations([0.14, 0.10, 0.06], t, [on, quick, quick], rt=True) == 0
+    assert violations([0.173, 0.113, 0.0], [0, 0, 3], [on, fault, fault], sto=False, rt=True) == 0
+    # ... nor is what follows it while the drive stays stopped; a re-enabled one is
+    assert violations([0.0, 0.0, 0.06], t, [fault, fault, on], rt=True) == 1
+    # while ENABLED, an answer read late and the cycle's own share a log time: judged as
+    # a period apart
+    assert violations([0.10, 0.12, 0.14], [0, 1, 1], [on, on, on], rt=True) == 0
+    assert violations([0.10, 0.12, 0.16], [0, 1, 1], [on, on, on], rt=True) == 1
+    # a torque taken off at once in FAULT by a drive whose stop mode is STO; not while
+    # ENABLED, not in a quick stop (it ramps), not under SS1 (it ramps)
     assert violations([0.2, 0.0], [0, 1], [on, fault]) == 0
     assert violations([0.2, 0.0], [0, 1], [on, on]) == 1
+    assert violations([0.2, 0.0], [0, 1], [on, quick]) == 1
+    assert violations([0.2, 0.0], [0, 1], [on, fault], sto=False) == 1
     assert violations([0.2, 0.1], [0, 1], [on, fault]) == 1  # not to zero: a step

@@ -149,12 +149,10 @@ def test_a_master_stall_with_a_watchdog_fault_audits_clean(
 ) -> None:
     """The master stalls 40 ms in the run (in its controller, or before it reads its
     drives' answers): the drives' watchdog trips, they ramp their torque to zero at the
-    rate limit (SS1) and report the fault at once. The report's audit must see that
-    they kept the rate limit: the fault report the master reads in the same cycle as
-    an answer to a SYNC has that cycle's log time and says nothing of the steps
-    between them (the next cycle's answer does), and a drive that takes its torque off
-    out of ENABLED (STO) takes no slew step. The deterministic half:
-    ``tests/runtime/test_frame_audit.py``'s rate-audit test."""
+    rate limit (SS1) and report the fault at once. The report's audit must not fail
+    drives that kept their limits: it holds the enabled drives' answers against the
+    rate limit, not the stopping drives' reports, which the held-up master reads
+    periods late (the deterministic half: ``tests/runtime/test_frame_audit.py``)."""
     from exo_hil.profiles.exo_master import DriveMaster
     from exo_hil.report.analysis import analyze
     from exo_hil.report.logfile import read_log
