@@ -154,7 +154,7 @@ class BusSide:
         self._session_ids = frozenset({codec.frame_id(Sync), *self._command_ids, *self._param_ids})
         self.foreign_rejects: dict[str, int] = {}
 
-    def _on_sync(self) -> None:
+    def _on_sync(self, at: float) -> None:
         raise NotImplementedError  # the cycle: firmware_sim.exoskeleton
 
     def _encode(self) -> list[can.Message]:
@@ -173,6 +173,11 @@ class BusSide:
             if d.outbox:
                 tx += d.outbox
                 d.outbox.clear()
+
+    def _arrival(self, frame: can.Message) -> float:
+        """The drives' time at which ``frame`` arrived: by default that of their last
+        period (the time a frame is read at, in lockstep and with an injected clock)."""
+        return self._t
 
     def _handle(self, frame: can.Message) -> None:
         self.frames_in += 1
@@ -206,15 +211,18 @@ class BusSide:
                     if not self._e2e_off:
                         self._reject(frame, err)
                         return
-            now = self._t
+            now = self._arrival(frame)
+            late = now > self._t  # arrived after the drives' last period began
             by_node = self._by_node
             members = self._guard.members if guarded else None
             for sp in cmd.setpoints:
                 d = by_node.get(sp.node)
                 if d is not None and (members is None or sp.node in members):
+                    if late:
+                        d.meet_watchdog(now)
                     d.on_command(sp, ctr, now)
         elif typ is Sync:
-            self._on_sync()
+            self._on_sync(self._arrival(frame))
         elif typ is ParamRequest:
             assert isinstance(msg, ParamRequest)
             d = self._by_node.get(msg.node)

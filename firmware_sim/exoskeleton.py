@@ -135,6 +135,9 @@ class VirtualExoskeleton(BusSide):
         self._realtime = clock == "realtime"
         self.seed = seed
         self._now_wall = time_source
+        # realtime on the real clock: a command counts from when it arrived on the bus
+        # (its timestamp), not from when this process got to read it (see _arrival)
+        self._arrivals = self._realtime and time_source is time.monotonic
         self.period_s = spec.period_s
         n = spec.n
         self.n = n
@@ -223,6 +226,21 @@ class VirtualExoskeleton(BusSide):
         self._handle(frame)
         return self._encode() if self._tx else []
 
+    def _arrival(self, frame: can.Message) -> float:
+        """Realtime, on the real clock: when ``frame`` arrived, from its bus timestamp
+        (the sender's or the kernel's wall clock), within [the last period's start,
+        now]. A real drive's watchdog runs on its own processor; this process may be
+        held up by the host for longer than the watchdog's timeout while its master
+        keeps sending, and the commands that waited for it came on time: counted from
+        when they are read, they tripped the watchdog (an ASMC session safe-stopped on
+        a master that was never late). A master that was silent still trips it: the
+        silence a command ends is judged at its arrival (``meet_watchdog``)."""
+        if not self._arrivals or not frame.timestamp:
+            return self._t
+        now = self._now_wall()
+        at = now - (time.time() - frame.timestamp) - self._wall0
+        return min(max(self._t, at), now - self._wall0)
+
     def _flush(self) -> None:
         if self.bus is None:
             self._tx.clear()
@@ -234,8 +252,13 @@ class VirtualExoskeleton(BusSide):
         self._send_batch(frames)  # exovcan: one hand-over, one wake-up of the master
 
     # -- the cycle --------------------------------------------------------------------
-    def _on_sync(self) -> None:
-        wall = self._last_activity = self._now_wall()
+    def _on_sync(self, at: float) -> None:
+        # realtime on the real clock: the SYNC's own time is its arrival (a SYNC that
+        # waited for this process samples in the period it was sent in)
+        wall = self._now_wall()
+        if self._arrivals:
+            wall = min(wall, at + self._wall0)
+        self._last_activity = wall
         realtime = self._realtime
         if realtime:
             self._next_free_wall = wall + _SYNC_LOSS_PERIODS * self.period_s
@@ -322,7 +345,9 @@ class VirtualExoskeleton(BusSide):
                     self._flush()
                 if realtime and not handled % _TICK_EVERY_FRAMES:
                     # a babbling node must not hold the physics, and with it the watchdog
-                    self._run_due_ticks()
+                    # (on the real clock: the periods due by this frame's arrival, not
+                    # by now: frames that waited for this process come after them)
+                    self._run_due_ticks(self._arrival(frame) + self._wall0)
             frames = self._recv_batch(0.0)
         if self.clock == "realtime":
             self._run_due_ticks()
@@ -346,9 +371,10 @@ class VirtualExoskeleton(BusSide):
                 d.send_heartbeat()
             self._collect()
 
-    def _run_due_ticks(self) -> None:
-        # realtime sync loss: no SYNC for 1.5 T -- the physics runs on by itself
-        wall = self._now_wall()
+    def _run_due_ticks(self, until: float | None = None) -> None:
+        # realtime sync loss: no SYNC for 2 T -- the physics runs on by itself, up to
+        # wall time ``until`` (default: now)
+        wall = self._now_wall() if until is None or not self._arrivals else until
         late = wall - self._next_free_wall
         if late <= 0.0:
             return

@@ -410,16 +410,22 @@ class ReferenceDrive(DriveParameters):
 
     def tick(self, now_s: float) -> None:
         """Time passes: command watchdog and heartbeat (call at least every period)."""
+        self.meet_watchdog(now_s)
+        if now_s >= self._next_hb_s - EPS_S:
+            self._heartbeat_due(now_s)
+        if self._state == FAULT and self._no_latch:
+            self._auto_clear(now_s)
+
+    def meet_watchdog(self, now_s: float) -> None:
+        """The command watchdog at ``now_s``: FAULT if ENABLED and no valid command came
+        for longer than its timeout (before a command that arrived at ``now_s`` is
+        taken, the silence it ends is judged first)."""
         if (
             self._state == ENABLED
             and not self._no_watchdog
             and limits.watchdog_expired(now_s, self._last_valid_s, self._watchdog_s)
         ):
             self._fault(FaultBits.WATCHDOG, now_s)
-        if now_s >= self._next_hb_s - EPS_S:
-            self._heartbeat_due(now_s)
-        if self._state == FAULT and self._no_latch:
-            self._auto_clear(now_s)
 
     def _heartbeat_due(self, now_s: float) -> None:
         self.send_heartbeat()

@@ -257,7 +257,7 @@ class Cia402Exoskeleton(VirtualExoskeleton):
                 self._foreign("dlc")
                 return
             if any(cn.nmt is f.NmtState.OPERATIONAL for cn in self.nodes.values()):
-                self._on_sync()
+                self._on_sync(self._arrival(frame))
         elif fid == f.NMT_ID:
             if len(data) != 2:
                 self._foreign("dlc")

@@ -176,7 +176,7 @@ class MoteusExoskeleton(VirtualExoskeleton):
         if samples and (node.node in self._answered or not self._answered):
             # a drive queried again: a new cycle, its sample taken as at a SYNC
             self._answered.clear()
-            self._on_sync()
+            self._on_sync(self._arrival(frame))
             for msg in self._tx:  # without a bus the statuses are still queued
                 if isinstance(msg, DriveStatus) and msg.node in self.nodes:
                     self.nodes[msg.node].status = msg

@@ -450,3 +450,69 @@ def test_a_fault_found_in_a_burst_of_late_periods_is_reported_once_they_have_run
         assert sts[0].faults & FaultBits.WATCHDOG
         assert abs(sts[0].torque_nm) < 0.3 - 3 * step  # the ramp ran in the burst
         assert abs(sts[1].torque_nm - sts[0].torque_nm) <= step + 1e-9
+
+
+@contextmanager
+def _real_clock_rig(codec: Codec, channel: str) -> Iterator[tuple[Master, VirtualExoskeleton]]:
+    """A test master and realtime virtual drives on the real clock (time.monotonic),
+    on one python-can ``virtual`` channel (which stamps every frame it carries)."""
+    buses = [
+        can.Bus(interface="virtual", channel=channel, protocol=can.CanProtocol.CAN_FD)
+        for _ in range(2)
+    ]
+    try:
+        exo = VirtualExoskeleton(buses[1], codec, exoskeleton_spec(make_config()), clock="realtime")
+        try:
+            yield Master(buses[0], codec, NODES), exo
+        finally:
+            exo.close()
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+def _enabled_for_a_while(master: Master, exo: VirtualExoskeleton) -> None:
+    master.command(CW.READY)
+    master.command(CW.ENABLE, ARM)
+    for _ in range(5):
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        exo.poll(0.0)
+        time.sleep(0.001)
+    assert all(d.state is DriveState.ENABLED for d in exo.drives)
+
+
+def test_a_held_up_drive_process_counts_the_commands_that_waited_from_their_arrival(
+    codec: Codec,
+) -> None:
+    """The drives' process is held up 40 ms (twice the watchdog's timeout) while their
+    master sends a command and a SYNC every period: the commands came on time, and a
+    drive on its own processor would never have faulted. Read late, they count from
+    their bus timestamps: no watchdog fault (it once safe-stopped realtime sessions
+    whose master was never late)."""
+    with _real_clock_rig(codec, "fw-held-drives") as (master, exo):
+        _enabled_for_a_while(master, exo)
+        end = time.monotonic() + 0.040
+        while time.monotonic() < end:  # the drives do not run meanwhile
+            master.command(CW.ENABLE, ARM)
+            master.sync()
+            time.sleep(0.001)
+        exo.poll(0.0)
+        assert all(d.state is DriveState.ENABLED for d in exo.drives), [
+            (d.state, d.faults) for d in exo.drives
+        ]
+
+
+def test_a_silent_master_trips_the_watchdog_though_the_drive_process_was_held_up_too(
+    codec: Codec,
+) -> None:
+    """Both held up 40 ms (a stall of the whole machine): the master is silent, then
+    sends once it is back; the drives read that command first, but the silence it ends
+    is judged at its arrival: a watchdog fault, as on a drive of its own."""
+    with _real_clock_rig(codec, "fw-held-both") as (master, exo):
+        _enabled_for_a_while(master, exo)
+        time.sleep(0.040)
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        exo.poll(0.0)
+        assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
