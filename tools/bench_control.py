@@ -380,6 +380,40 @@ def default_session_rows(steps: int) -> None:
     print()
 
 
+def asmc_rows(steps: int) -> None:
+    """ASMC's update on the default session's 5 joints (its nominal model), and the
+    regressor it spends it on against the textbook recursion, in the same run."""
+    from exo_hil.config import load_config
+    from exo_hil.control.asmc import ASMC
+    from exo_hil.control.rigid_body import regressor, regressor_reference
+    from exo_hil.runtime.controllers import build_controller, nominal_model
+
+    cfg = load_config(None, overrides={"controller.name": "asmc"}, environ={})
+    ctrl = build_controller(cfg)
+    assert isinstance(ctrl, ASMC)
+    model = nominal_model(cfg)
+    n = cfg.robot.n
+    rng = np.random.default_rng(0)
+    q, dq, qr, dqr, ddqr = (rng.uniform(-0.5, 0.5, n) for _ in range(5))
+
+    def timed(call: Callable[[], object]) -> float:
+        times = []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            call()
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times[steps // 10 :])) * 1e6
+
+    step = timed(lambda: ctrl.step(q, dq, qr, dqr, ddqr))
+    fast = timed(lambda: regressor(model, q, dq, dqr, ddqr))
+    ref = timed(lambda: regressor_reference(model, q, dq, dqr, ddqr))
+    print(f"ASMC ({n} joints, nominal model), {steps} calls per row, median µs")
+    print(f"  step()                 {step:8.1f}   (FFDL-MFACC's default update: see above)")
+    print(f"  regressor              {fast:8.1f}   {ref / fast:.2f}x the reference")
+    print(f"  regressor_reference    {ref:8.1f}   baseline")
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5000, help="steps per timing run")
@@ -393,6 +427,7 @@ def main() -> None:
     default_session_rows(steps)
     if args.only_default:
         return
+    asmc_rows(min(steps, 2000))
     print(f"FFDL-MFACC step time, closed loop, {steps} steps per row (µs; first 10 % dropped)")
     header = (
         f"{'n':>2} {'backend':<22} {'envelope':<10} {'median':>8} {'p95':>8} {'p99':>9} "
