@@ -46,7 +46,8 @@ FORBIDDEN = {
     ),
 }
 #: what exo_hil.control may import besides the standard library and itself
-CONTROL_ALLOWED = ("numpy", "piqp", "exo_hil.errors")
+#: numba: the compiled ASMC regressor (exo_hil.control.regressor_jit), a numeric kernel
+CONTROL_ALLOWED = ("numpy", "numba", "piqp", "exo_hil.errors")
 
 #: package edges that close a cycle and stay, with why (none is left)
 KNOWN_PACKAGE_CYCLE_EDGES: dict[tuple[str, str], str] = {}
@@ -193,7 +194,7 @@ def test_a_package_imports_nothing_it_must_not(package: str, imports: list[Impor
     assert not bad, f"{package} must not import {', '.join(FORBIDDEN[package])}: {_show(bad)}"
 
 
-def test_control_imports_only_numpy_the_qp_backends_and_errors(imports: list[Import]) -> None:
+def test_control_imports_only_numpy_numba_the_qp_backends_and_errors(imports: list[Import]) -> None:
     def allowed(target: str) -> bool:
         top = target.split(".")[0]
         return (

@@ -385,6 +385,7 @@ def asmc_rows(steps: int) -> None:
     regressor it spends it on against the textbook recursion, in the same run."""
     from exo_hil.config import load_config
     from exo_hil.control.asmc import ASMC
+    from exo_hil.control.regressor_jit import CompiledRegressor
     from exo_hil.control.rigid_body import regressor, regressor_reference
     from exo_hil.runtime.controllers import build_controller, nominal_model
 
@@ -404,12 +405,16 @@ def asmc_rows(steps: int) -> None:
             times.append(time.perf_counter() - t0)
         return float(np.median(times[steps // 10 :])) * 1e6
 
+    compiled = CompiledRegressor(model)
     step = timed(lambda: ctrl.step(q, dq, qr, dqr, ddqr))
+    jit = timed(lambda: compiled(q, dq, dqr, ddqr))
     fast = timed(lambda: regressor(model, q, dq, dqr, ddqr))
     ref = timed(lambda: regressor_reference(model, q, dq, dqr, ddqr))
     print(f"ASMC ({n} joints, nominal model), {steps} calls per row, median µs")
-    print(f"  step()                 {step:8.1f}   (FFDL-MFACC's default update: see above)")
-    print(f"  regressor              {fast:8.1f}   {ref / fast:.2f}x the reference")
+    print(f"  step() (compiled)      {step:8.1f}   (FFDL-MFACC's default update: see above)")
+    gain = f"{ref / jit:.1f}x the reference, {fast / jit:.1f}x numpy's"
+    print(f"  regressor, compiled    {jit:8.1f}   {gain}")
+    print(f"  regressor (numpy)      {fast:8.1f}   {ref / fast:.2f}x the reference")
     print(f"  regressor_reference    {ref:8.1f}   baseline")
     print()
 

@@ -16,7 +16,8 @@ from numpy.typing import ArrayLike
 from exo_hil.control._checks import FloatArray, per_joint, positive, vector
 from exo_hil.control.limits import ActuatorLimits, joint_limits, project_command
 from exo_hil.control.protocol import Observation, info_value
-from exo_hil.control.rigid_body import RobotModel, regressor
+from exo_hil.control.regressor_jit import CompiledRegressor
+from exo_hil.control.rigid_body import RobotModel
 from exo_hil.errors import ControlError
 
 
@@ -61,6 +62,7 @@ class ASMC:
         if (self.lam <= 0).any() or (self.k_d <= 0).any() or (ga <= 0).any():
             raise ControlError("expected lam, k_d and gamma_a > 0")
         self._gain = positive(period_s, "period_s (s)") / ga  # T Γ_a⁻¹
+        self._regressor = CompiledRegressor(model)  # rigid_body.regressor, compiled
         self.limits = joint_limits(limits, n)
         self.reset()
 
@@ -95,7 +97,7 @@ class ASMC:
         dqr = dqd - self.lam * e
         ddqr = ddqd - self.lam * de
         s = de + self.lam * e
-        y = regressor(self.model, qv, dqv, dqr, ddqr)
+        y = self._regressor(qv, dqv, dqr, ddqr)
         tau = y @ self.a_hat - self.k_d * s
         self.a_hat = self.a_hat - self._gain * (y.T @ s)
         u = project_command(self.limits, self._u, tau)

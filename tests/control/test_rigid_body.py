@@ -168,3 +168,44 @@ def test_fast_regressor_equals_the_textbook_recursion(vals: list[float], dof: st
     ref = regressor_reference(model, q, dq, dqr, ddqr)
     assert fast.shape == ref.shape == (n, 10 * n)
     assert np.allclose(fast, ref, rtol=1e-12, atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-3.0, 3.0), min_size=20, max_size=20), st.sampled_from(["3", "5"]))
+def test_compiled_regressor_equals_the_textbook_recursion(vals: list[float], dof: str) -> None:
+    """ASMC's regressor (numba) against the reference recursion and the numpy one, to
+    round-off; its buffer is reused, the entries below the block triangle stay zero."""
+    from exo_hil.control.regressor_jit import CompiledRegressor
+
+    model = MODEL if dof == "3" else MODEL5
+    n = model.n
+    q, dq, dqr, ddqr = (np.array(vals[k * 5 : k * 5 + n]) for k in range(4))
+    compiled = CompiledRegressor(model)
+    compiled(ddqr, dqr, dq, q)  # another state first: the buffer is overwritten
+    got = compiled(q, dq, dqr, ddqr)
+    ref = regressor_reference(model, q, dq, dqr, ddqr)
+    assert got.shape == ref.shape == (n, 10 * n)
+    assert np.allclose(got, ref, rtol=1e-12, atol=1e-12)
+    assert np.allclose(got, regressor(model, q, dq, dqr, ddqr), rtol=1e-12, atol=1e-12)
+
+
+def test_compiled_regressor_refuses_a_bad_state() -> None:
+    from exo_hil.control.regressor_jit import CompiledRegressor
+
+    compiled = CompiledRegressor(MODEL)
+    ok = np.zeros(MODEL.n)
+    with pytest.raises(ControlError, match="finite joint vectors"):
+        compiled(np.array([0.0, np.nan, 0.0]), ok, ok, ok)
+    with pytest.raises(ControlError, match="shape"):
+        compiled(np.zeros(MODEL.n + 1), ok, ok, ok)
+
+
+def test_the_compiled_regressor_is_compiled_when_built_not_at_its_first_call() -> None:
+    """Built before a session enables its drives, it compiles (or loads numba's cache)
+    then: a first call that compiles takes 0.5-3 s, and in a realtime session's first
+    cycle the drives' 20 ms watchdog trips (it did, once)."""
+    from exo_hil.control import regressor_jit
+
+    regressor_jit._KERNEL = None  # as in a fresh process
+    compiled = regressor_jit.CompiledRegressor(MODEL)
+    assert compiled._kernel.signatures, "not compiled when built"
