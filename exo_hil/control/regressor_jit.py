@@ -43,7 +43,10 @@ def _kernel() -> Any:
     if _KERNEL is None:
         import numba
 
-        _KERNEL = numba.njit(cache=True, nogil=True)(_regressor_loops)
+        try:
+            _KERNEL = numba.njit(cache=True, nogil=True)(_regressor_loops)
+        except RuntimeError:  # no writable place for numba's cache: compile every time
+            _KERNEL = numba.njit(cache=False, nogil=True)(_regressor_loops)
     return _KERNEL
 
 
