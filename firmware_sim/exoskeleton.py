@@ -325,11 +325,10 @@ class VirtualExoskeleton(BusSide):
             # The physics periods that fell due run after the frames waiting (below): a
             # SYNC that came while this process was held up is the master's, on time,
             # and each SYNC starts its own period (run first, they would add steps the
-            # master's log has no period for). The watchdogs still meet a master that
-            # was silent that long: its commands count from the drives' time of the
-            # last period, not from when they are read.
-            wall = self._now_wall()
-            timeout_s = min(timeout_s, max(0.0, self._next_free_wall - wall))
+            # master's log has no period for). A master that was silent that long still
+            # meets the watchdog: the silence its next command ends is judged first
+            # (BusSide._handle, ReferenceDrive.meet_watchdog).
+            timeout_s = min(timeout_s, max(0.0, self._next_free_wall - self._now_wall()))
         handled = 0
         realtime = self.clock == "realtime"
         if self._batch_bus is not bus:
@@ -347,7 +346,9 @@ class VirtualExoskeleton(BusSide):
                     # a babbling node must not hold the physics, and with it the watchdog
                     # (on the real clock: the periods due by this frame's arrival, not
                     # by now: frames that waited for this process come after them)
-                    self._run_due_ticks(self._arrival(frame) + self._wall0)
+                    self._run_due_ticks(
+                        self._arrival(frame) + self._wall0 if self._arrivals else None
+                    )
             frames = self._recv_batch(0.0)
         if self.clock == "realtime":
             self._run_due_ticks()
@@ -374,7 +375,7 @@ class VirtualExoskeleton(BusSide):
     def _run_due_ticks(self, until: float | None = None) -> None:
         # realtime sync loss: no SYNC for 2 T -- the physics runs on by itself, up to
         # wall time ``until`` (default: now)
-        wall = self._now_wall() if until is None or not self._arrivals else until
+        wall = self._now_wall() if until is None else until
         late = wall - self._next_free_wall
         if late <= 0.0:
             return

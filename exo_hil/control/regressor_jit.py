@@ -1,8 +1,8 @@
 """The Slotine-Li regressor of :func:`~exo_hil.control.rigid_body.regressor`, compiled.
 
 ASMC's step is the regressor and little else: at 5 joints numpy's block algorithm
-takes ≈ 190 µs a call (some sixty products of 3×3 to 6×10 matrices, each ≈ 1-3 µs
-of numpy's dispatch), this one ≈ 7 µs (``tools/bench_control.py``). It is the same
+takes ≈ 145-190 µs a call (some sixty products of 3×3 to 6×10 matrices, each ≈ 1-3
+µs of numpy's dispatch), this one ≈ 9 µs (``tools/bench_control.py``). It is the same
 algorithm written as loops over the same blocks, compiled by numba (an LLVM JIT that
 installs from a wheel; nothing is compiled at install time). The first call in a
 process compiles it (≈ 3 s), or loads numba's on-disk cache of an earlier compilation
@@ -11,7 +11,7 @@ enables its drives. numba is imported only then, so a session without ASMC never
 for it.
 
 :func:`~exo_hil.control.rigid_body.regressor_reference` (the textbook recursion)
-stays the reference: ``tests/control/test_regressor_jit.py`` holds both fast
+stays the reference: ``tests/control/test_rigid_body.py`` holds both fast
 regressors to it, to round-off (the products' summation order differs from BLAS's).
 """
 

@@ -339,7 +339,6 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         u = frames.commanded[i]
         a = frames.applied[i]
         du = np.diff(u) if len(u) > 1 else np.zeros(1)
-        da = np.diff(a) if len(a) > 1 else np.zeros(1)
         u_lim, du_lim = limits.u_bound[i], limits.du_bound[i]
         # the drives apply one step per period: two statuses n periods apart (a stalled
         # master, lost frames) may differ by n steps -- the step between consecutive
@@ -365,7 +364,7 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
                 violations_u=int(np.sum(np.abs(u) > u_lim + AUDIT_TOL)),
                 violations_du=int(np.sum(np.abs(du) > du_lim + AUDIT_TOL)),
                 max_abs_applied=float(np.max(np.abs(a))) if len(a) else 0.0,
-                max_abs_applied_du=float(np.max(np.abs(da))),
+                max_abs_applied_du=float(np.max(np.abs(rate_da))),
                 violations_applied=int(
                     np.sum(np.abs(a) > u_lim + AUDIT_TOL)
                     + np.sum((np.abs(rate_da) > du_lim * periods + AUDIT_TOL) & judged)
