@@ -195,7 +195,215 @@ class ControllerSeries:
 
 def read(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
     """Every ``/controller`` message (only the info entries in ``keys``, if given);
-    damaged ones are counted in ``log.undecodable``."""
+    damaged ones are counted in ``log.undecodable``.
+
+    Columnar: the encoder writes every cycle of one info layout with the same bytes
+    but for its numbers, so the messages are read as byte matrices, one per
+    :class:`_Skeleton` (a message parsed once by the protobuf runtime and walked for
+    the offsets of its numbers), and each entry's numbers are one slice of its
+    matrix. A message joins a skeleton only if every byte outside those numbers is
+    the skeleton's: its tags and lengths are then the same, so protobuf would parse
+    it the same way (numbers of fixed width take any bits). The rest, and every
+    message once a length has had :data:`_SKELETONS_PER_LENGTH` skeletons, go
+    through the runtime one at a time (:func:`read_reference`'s path)."""
+    raw = log.raw(TOPIC)
+    cls = message_class(SCHEMA_NAME, schema_data())
+    n = len(raw)
+    # per message: the skeleton it matched, or -1 (read alone), or -2 (undecodable)
+    which = np.full(n, -1, dtype=np.int64)
+    skeletons: list[_Skeleton] = []
+    alone: dict[int, tuple[str, str, dict[str, list[list[float]]]]] = {}
+    matrices: list[NDArray[np.uint8]] = []
+    lengths = np.fromiter((len(d) for _, d in raw), dtype=np.int64, count=n)
+    for length in np.unique(lengths):
+        rows = np.flatnonzero(lengths == length)
+        body = np.frombuffer(b"".join(raw[i][1] for i in rows), dtype=np.uint8)
+        matrix = body.reshape(len(rows), int(length))
+        left = np.ones(len(rows), dtype=bool)
+        for _ in range(_SKELETONS_PER_LENGTH):
+            if not left.any():
+                break
+            first = int(np.argmax(left))
+            sk = _Skeleton.of(raw[rows[first]][1], cls)
+            if sk is None:  # undecodable, or not laid out as the encoder writes
+                left[first] = False  # read alone below
+                continue
+            same = left & (matrix[:, sk.fixed] == matrix[first, sk.fixed]).all(axis=1)
+            which[rows[same]] = len(skeletons)
+            skeletons.append(sk)
+            matrices.append(matrix[same])
+            left &= ~same
+    for i in np.flatnonzero(which == -1):
+        try:
+            m = cls.FromString(raw[i][1])
+        except Exception:  # the runtime's DecodeError: a damaged message
+            which[i] = -2
+            continue
+        entries: dict[str, list[list[float]]] = {}
+        for e in m.info:
+            if e.values:
+                entries.setdefault(e.name, []).append(list(e.values))
+        alone[int(i)] = (m.phase, m.controller, entries)
+    bad = int((which == -2).sum())
+    if bad:
+        log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
+    kept = np.flatnonzero(which != -2)
+    where = which[kept]
+    texts = [
+        (skeletons[s].phase, skeletons[s].law) if s >= 0 else alone[row][:2]
+        for row, s in zip(kept.tolist(), where.tolist(), strict=True)
+    ]
+    phases = [p for p, _ in texts]
+    laws = [law for _, law in texts]
+    values = _columns(kept, where, skeletons, matrices, alone, keys)
+    times = np.fromiter((raw[i][0] for i in kept.tolist()), dtype=np.int64, count=len(kept))
+    return ControllerSeries(times, phases, laws, values)
+
+
+#: skeletons tried per message length before the rest of that length is read one
+#: message at a time (texts that change every cycle would make one skeleton each)
+_SKELETONS_PER_LENGTH = 8
+
+
+def _columns(
+    kept: NDArray[np.int64],
+    where: NDArray[np.int64],
+    skeletons: list[_Skeleton],
+    matrices: list[NDArray[np.uint8]],
+    alone: dict[int, tuple[str, str, dict[str, list[list[float]]]]],
+    keys: set[str] | None,
+) -> dict[str, NDArray[np.float64]]:
+    """The numeric entries that every message has exactly once, with the same number
+    of values (the rule of :func:`read_reference`), as (messages, values) arrays."""
+    # every skeleton has at least one message (its own), so each group is one or more
+    groups = [{k: [c for _, c in v] for k, v in sk.spans.items()} for sk in skeletons]
+    groups += [{k: [len(x) for x in v] for k, v in e.items()} for _, _, e in alone.values()]
+    out: dict[str, NDArray[np.float64]] = {}
+    for name in sorted(set().union(*groups)) if groups else []:
+        found = [g.get(name, []) for g in groups]
+        if (keys is not None and name not in keys) or any(len(f) != 1 for f in found):
+            continue
+        count = found[0][0]
+        if any(f[0] != count for f in found):
+            continue
+        col = np.empty((len(kept), count), dtype=np.float64)
+        for s, matrix in enumerate(matrices):
+            start = skeletons[s].spans[name][0][0]
+            part = np.ascontiguousarray(matrix[:, start : start + 8 * count])
+            col[where == s] = part.view("<f8").reshape(-1, count)
+        for j in np.flatnonzero(where < 0).tolist():
+            col[j] = alone[int(kept[j])][2][name][0]
+        out[name] = col
+    return out
+
+
+@dataclass
+class _Skeleton:
+    """One message's layout: the bytes every message of this layout shares
+    (``fixed``, a mask over the message), its texts, and where each info entry's
+    numbers start and how many there are."""
+
+    fixed: NDArray[np.bool_]
+    phase: str
+    law: str
+    spans: dict[str, list[tuple[int, int]]]
+
+    @classmethod
+    def of(cls, data: bytes, message: Any) -> _Skeleton | None:
+        """The skeleton of ``data``; None if protobuf does not decode it, or it is
+        not laid out as :class:`ControllerEncoder` writes (each field once, the
+        values packed) or the walk does not find what protobuf found."""
+        try:
+            m = message.FromString(data)
+        except Exception:  # the runtime's DecodeError
+            return None
+        fixed = np.ones(len(data), dtype=bool)
+        spans: dict[str, list[tuple[int, int]]] = {}
+        try:
+            top = _fields(data, 0, len(data))
+            once = [f for f, *_ in top if f != 5]
+            if len(set(once)) != len(once):  # protobuf would keep the last: not ours
+                return None
+            for number, kind, start, end in top:
+                if number in (1, 4):
+                    if kind != wire.I64:
+                        return None
+                    fixed[start:end] = False
+                elif number == 5:
+                    if kind != wire.LEN:
+                        return None
+                    entry = _fields(data, start, end)
+                    ids = [f for f, *_ in entry]
+                    if len(set(ids)) != len(ids) or not set(ids) <= {1, 2, 3}:
+                        return None
+                    name, values = "", None
+                    for f, k, a, b in entry:
+                        if k != wire.LEN:
+                            return None
+                        if f == 1:
+                            name = data[a:b].decode()
+                        elif f == 2:
+                            values = (a, b)
+                    if values is not None and values[1] > values[0]:
+                        a, b = values
+                        if (b - a) % 8:
+                            return None
+                        fixed[a:b] = False
+                        spans.setdefault(name, []).append((a, (b - a) // 8))
+                elif kind != wire.LEN or number not in (2, 3):
+                    return None
+        except (IndexError, UnicodeDecodeError, _Malformed):
+            return None
+        found: dict[str, list[bytes]] = {}
+        for e in m.info:
+            if e.values:
+                found.setdefault(e.name, []).append(np.array(e.values, "<f8").tobytes())
+        mine = {k: [data[a : a + 8 * c] for a, c in v] for k, v in spans.items()}
+        return cls(fixed, m.phase, m.controller, spans) if found == mine else None
+
+
+class _Malformed(Exception):
+    """A message whose wire format the walk does not accept."""
+
+
+def _fields(data: bytes, start: int, end: int) -> list[tuple[int, int, int, int]]:
+    """The fields of the message in ``data[start:end]``: (number, wire type, start
+    and end of the payload); only the wire types the controller's schema uses."""
+    out = []
+    i = start
+    while i < end:
+        key, i = _varint(data, i)
+        number, kind = key >> 3, key & 7
+        if kind == wire.I64:
+            out.append((number, kind, i, i + 8))
+            i += 8
+        elif kind == wire.LEN:
+            size, i = _varint(data, i)
+            out.append((number, kind, i, i + size))
+            i += size
+        else:
+            raise _Malformed
+    if i != end:
+        raise _Malformed
+    return out
+
+
+def _varint(data: bytes, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        b = data[i]
+        value |= (b & 0x7F) << shift
+        i += 1
+        if not b & 0x80:
+            return value, i
+        shift += 7
+        if shift > 63:
+            raise _Malformed
+
+
+def read_reference(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
+    """:func:`read`, one message at a time through the protobuf runtime: the reference
+    the columnar reader is tested against."""
     cls = message_class(SCHEMA_NAME, schema_data())
     times: list[int] = []
     phases: list[str] = []
