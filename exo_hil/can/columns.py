@@ -81,7 +81,22 @@ class ColumnDecoder:
             return Columns(ok, {s.name: np.zeros(0) for s in self._signals})
         sel = np.flatnonzero(ok)
         data = np.frombuffer(b"".join([payloads[i] for i in sel.tolist()]), dtype=np.uint8)
-        data = data.reshape(len(sel), spec.length)
+        return self._decode(ok, sel, data.reshape(len(sel), spec.length))
+
+    def decode_padded(
+        self, padded: NDArray[np.uint8], lengths: NDArray[np.int64], fd: BoolArray
+    ) -> Columns:
+        """:meth:`decode` of payloads given as the rows of ``padded`` (each zero-padded
+        beyond its length in ``lengths``), as :func:`exo_hil.log.can.columns` holds them."""
+        spec = self.spec
+        ok = (lengths == spec.length) & (np.asarray(fd, dtype=bool) == spec.is_fd)
+        if len(lengths) == 0 or not ok.any():
+            return Columns(ok, {s.name: np.zeros(0) for s in self._signals})
+        sel = np.flatnonzero(ok)
+        return self._decode(ok, sel, np.ascontiguousarray(padded[sel, : spec.length]))
+
+    def _decode(self, ok: BoolArray, sel: NDArray[np.intp], data: NDArray[np.uint8]) -> Columns:
+        """The checks and values of the rows ``sel`` of ``ok``, their payloads ``data``."""
         good = self._crc_ok(data)
         if self._reserved is not None:  # reserved bits fail closed, as in the codec
             good &= ~np.any(data & self._reserved, axis=1)

@@ -13,9 +13,13 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
-from exo_hil.log import wire
+import numpy as np
+from numpy.typing import NDArray
+
+from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import message_class, project_schema
 
@@ -135,13 +139,167 @@ def decode(data: bytes) -> object:
 
 def read(log: SessionLog) -> list[CanFields]:
     """Every frame of ``/can`` in log order (cached per log; damaged messages are
-    counted in ``log.undecodable``)."""
+    counted in ``log.undecodable``, once whether this or :func:`columns` reads)."""
     cached = log.cache.get("can_fields")
     if cached is not None:
         return cached  # type: ignore[no-any-return]
-    out = [_fields(f) for f in _frames(log, count=True)]
+    out = [_fields(f) for f in _frames(log, count=_first_count(log))]
     log.cache["can_fields"] = out
     return out
+
+
+@dataclass
+class CanColumns:
+    """Every frame of ``/can`` in log order, as one array per field (what
+    :func:`read` gives as tuples)."""
+
+    t_ns: NDArray[np.int64]  #: log time (a time beyond 2**63 - 1 ns wraps)
+    ident: NDArray[np.int64]
+    extended: NDArray[np.bool_]
+    fd: NDArray[np.bool_]
+    brs: NDArray[np.bool_]
+    error: NDArray[np.bool_]
+    rx: NDArray[np.bool_]
+    foreign: NDArray[np.bool_]
+    length: NDArray[np.int64]  #: payload length
+    #: the payloads, zero-padded to the longest (frames, longest)
+    payload: NDArray[np.uint8]
+
+    @property
+    def count(self) -> int:
+        """Frames."""
+        return len(self.t_ns)
+
+
+def columns(log: SessionLog) -> CanColumns:
+    """:class:`CanColumns` of ``/can`` (cached per log; damaged messages are counted in
+    ``log.undecodable``, once whether this or :func:`read` reads).
+
+    Columnar (:mod:`exo_hil.log.skeleton`): the batches of a steady session repeat
+    the same frame kinds in the same order, so each batch layout's times and payloads
+    are slices of its byte matrix; what no skeleton takes is parsed one message at a
+    time, as :func:`read` does, which this agrees with frame for frame."""
+    cached = log.cache.get("can_columns")
+    if cached is not None:
+        return cached  # type: ignore[no-any-return]
+    raw = log.raw(TOPIC)
+    cls = message_class(SCHEMA_NAME, schema_data())
+    grouping = skeleton.group([d for _, d in raw], lambda data: _Batch.of(data, cls))
+    which, sks = grouping.which, grouping.skeletons
+    alone: dict[int, list[Any]] = {}
+    for i in np.flatnonzero(which == skeleton.ALONE).tolist():
+        try:
+            alone[i] = list(cls.FromString(raw[i][1]).frames)
+        except Exception:  # the runtime's DecodeError: a damaged message
+            which[i] = -2
+    damaged = int((which == -2).sum())
+    if _first_count(log) and damaged:
+        log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + damaged
+    per_message = np.zeros(len(raw), dtype=np.int64)
+    for s, sk in enumerate(sks):
+        per_message[which == s] = len(sk.meta)
+    for i, frames in alone.items():
+        per_message[i] = len(frames)
+    start = np.concatenate(([0], np.cumsum(per_message)[:-1])) if len(raw) else per_message
+    total = int(per_message.sum())
+    longest = max(
+        [int(sk.meta[:, 8].max(initial=0)) for sk in sks]
+        + [len(f.data) for frames in alone.values() for f in frames]
+        + [0]
+    )
+    meta = np.zeros((total, 9), dtype=np.int64)  # id, 6 flags, sender, length
+    t_ns = np.zeros(total, dtype=np.int64)
+    payload = np.zeros((total, longest), dtype=np.uint8)
+    for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
+        rows = start[which == s][:, None] + np.arange(len(sk.meta))  # (messages, frames)
+        meta[rows] = sk.meta
+        stamps = np.ascontiguousarray(matrix[:, sk.t_at[:, None] + np.arange(8)])
+        t_ns[rows] = stamps.view("<i8")[..., 0]
+        for n in np.unique(sk.meta[:, 8]).tolist():
+            if n:
+                slots = np.flatnonzero(sk.meta[:, 8] == n)
+                at = sk.data_at[slots][:, None] + np.arange(n)
+                payload[rows[:, slots], :n] = matrix[:, at]
+    for i, frames in alone.items():
+        for k, f in enumerate(frames):
+            row = int(start[i]) + k
+            meta[row] = _frame_meta(f)
+            t_ns[row] = np.uint64(f.timestamp_ns).astype(np.int64)
+            payload[row, : len(f.data)] = np.frombuffer(f.data, dtype=np.uint8)
+    flags = meta[:, 1:7].astype(bool)
+    out = CanColumns(
+        t_ns=t_ns,
+        ident=meta[:, 0].copy(),
+        extended=flags[:, 0].copy(),
+        fd=flags[:, 1].copy(),
+        brs=flags[:, 2].copy(),
+        error=flags[:, 3].copy(),
+        rx=flags[:, 4].copy(),
+        foreign=meta[:, 7] == 1,
+        length=meta[:, 8].copy(),
+        payload=payload,
+    )
+    log.cache["can_columns"] = out
+    return out
+
+
+def _first_count(log: SessionLog) -> bool:
+    """Whether this is the first reader of ``/can`` to count damaged messages."""
+    first = not log.cache.get("can_counted")
+    log.cache["can_counted"] = True
+    return first
+
+
+def _frame_meta(f: Any) -> list[int]:
+    """id, extended, fd, brs, error, rx, (spare), sender, length of a decoded frame."""
+    return [f.id, f.extended, f.fd, f.brs, f.error, f.direction == 0, 0, f.sender, len(f.data)]
+
+
+@dataclass
+class _Batch(skeleton.Skeleton):
+    """One batch layout: per frame, its fields (:func:`_frame_meta`) and where its
+    time and payload start."""
+
+    meta: NDArray[np.int64]
+    t_at: NDArray[np.int64]
+    data_at: NDArray[np.int64]
+
+    @classmethod
+    def of(cls, data: bytes, message: Any) -> _Batch | None:
+        """The layout of ``data``; None if protobuf does not decode it, it is not laid
+        out as :class:`CanBatch` writes (each frame with its time and payload, every
+        field once) or the walk does not find the frames protobuf found."""
+        try:
+            frames = message.FromString(data).frames
+        except Exception:  # the runtime's DecodeError
+            return None
+        fixed = np.ones(len(data), dtype=bool)
+        t_at, data_at, data_end = [], [], []
+        try:
+            for number, kind, start, end in skeleton.fields(data, 0, len(data)):
+                if (number, kind) != (1, wire.LEN):
+                    return None
+                frame = skeleton.once(skeleton.fields(data, start, end), _FRAME_FIELDS)
+                if frame is None or 1 not in frame or 9 not in frame:
+                    return None
+                t_at.append(frame[1][2])
+                data_at.append(frame[9][2])
+                data_end.append(frame[9][3])
+                fixed[frame[1][2] : frame[1][3]] = False
+                fixed[frame[9][2] : frame[9][3]] = False
+        except skeleton.Malformed:
+            return None
+        if len(frames) != len(t_at):
+            return None
+        for f, t, d, e in zip(frames, t_at, data_at, data_end, strict=True):
+            if _STAMP.unpack_from(data, t - 1)[1] != f.timestamp_ns or data[d:e] != f.data:
+                return None
+        meta = np.array([_frame_meta(f) for f in frames], dtype=np.int64).reshape(-1, 9)
+        return cls(fixed, meta, np.array(t_at, dtype=np.int64), np.array(data_at, dtype=np.int64))
+
+
+#: the wire types of ``CanFrame``'s fields
+_FRAME_FIELDS = {1: wire.I64, 9: wire.LEN, **{n: wire.VARINT for n in range(2, 9)}}
 
 
 def foreign(log: SessionLog) -> list[CanFields]:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from exo_hil.log import wire
+from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import message_class, project_schema
 
@@ -197,72 +197,43 @@ def read(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
     """Every ``/controller`` message (only the info entries in ``keys``, if given);
     damaged ones are counted in ``log.undecodable``.
 
-    Columnar: the encoder writes every cycle of one info layout with the same bytes
-    but for its numbers, so the messages are read as byte matrices, one per
-    :class:`_Skeleton` (a message parsed once by the protobuf runtime and walked for
-    the offsets of its numbers), and each entry's numbers are one slice of its
-    matrix. A message joins a skeleton only if every byte outside those numbers is
-    the skeleton's: its tags and lengths are then the same, so protobuf would parse
-    it the same way (numbers of fixed width take any bits). The rest, and every
-    message once a length has had :data:`_SKELETONS_PER_LENGTH` skeletons, go
-    through the runtime one at a time (:func:`read_reference`'s path)."""
+    Columnar (:mod:`exo_hil.log.skeleton`): the messages of one info layout differ
+    only in their numbers, so each entry's numbers are one slice of its layout's byte
+    matrix; what no skeleton takes is parsed one message at a time, as
+    :func:`read_reference` does, which this reader agrees with bit for bit."""
     raw = log.raw(TOPIC)
     cls = message_class(SCHEMA_NAME, schema_data())
-    n = len(raw)
-    # per message: the skeleton it matched, or -1 (read alone), or -2 (undecodable)
-    which = np.full(n, -1, dtype=np.int64)
-    skeletons: list[_Skeleton] = []
+    grouping = skeleton.group([d for _, d in raw], lambda data: _Skeleton.of(data, cls))
+    which = grouping.which
     alone: dict[int, tuple[str, str, dict[str, list[list[float]]]]] = {}
-    matrices: list[NDArray[np.uint8]] = []
-    lengths = np.fromiter((len(d) for _, d in raw), dtype=np.int64, count=n)
-    for length in np.unique(lengths):
-        rows = np.flatnonzero(lengths == length)
-        body = np.frombuffer(b"".join(raw[i][1] for i in rows), dtype=np.uint8)
-        matrix = body.reshape(len(rows), int(length))
-        left = np.ones(len(rows), dtype=bool)
-        for _ in range(_SKELETONS_PER_LENGTH):
-            if not left.any():
-                break
-            first = int(np.argmax(left))
-            sk = _Skeleton.of(raw[rows[first]][1], cls)
-            if sk is None:  # undecodable, or not laid out as the encoder writes
-                left[first] = False  # read alone below
-                continue
-            same = left & (matrix[:, sk.fixed] == matrix[first, sk.fixed]).all(axis=1)
-            which[rows[same]] = len(skeletons)
-            skeletons.append(sk)
-            matrices.append(matrix[same])
-            left &= ~same
-    for i in np.flatnonzero(which == -1):
+    for i in np.flatnonzero(which == skeleton.ALONE).tolist():
         try:
             m = cls.FromString(raw[i][1])
         except Exception:  # the runtime's DecodeError: a damaged message
-            which[i] = -2
+            which[i] = _DAMAGED
             continue
         entries: dict[str, list[list[float]]] = {}
         for e in m.info:
             if e.values:
                 entries.setdefault(e.name, []).append(list(e.values))
-        alone[int(i)] = (m.phase, m.controller, entries)
-    bad = int((which == -2).sum())
+        alone[i] = (m.phase, m.controller, entries)
+    bad = int((which == _DAMAGED).sum())
     if bad:
         log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
-    kept = np.flatnonzero(which != -2)
+    kept = np.flatnonzero(which != _DAMAGED)
     where = which[kept]
+    sks = grouping.skeletons
     texts = [
-        (skeletons[s].phase, skeletons[s].law) if s >= 0 else alone[row][:2]
+        (sks[s].phase, sks[s].law) if s >= 0 else alone[row][:2]
         for row, s in zip(kept.tolist(), where.tolist(), strict=True)
     ]
-    phases = [p for p, _ in texts]
-    laws = [law for _, law in texts]
-    values = _columns(kept, where, skeletons, matrices, alone, keys)
+    values = _columns(kept, where, sks, grouping.matrices, alone, keys)
     times = np.fromiter((raw[i][0] for i in kept.tolist()), dtype=np.int64, count=len(kept))
-    return ControllerSeries(times, phases, laws, values)
+    return ControllerSeries(times, [p for p, _ in texts], [w for _, w in texts], values)
 
 
-#: skeletons tried per message length before the rest of that length is read one
-#: message at a time (texts that change every cycle would make one skeleton each)
-_SKELETONS_PER_LENGTH = 8
+#: ``which`` of a message that does not decode
+_DAMAGED = -2
 
 
 def _columns(
@@ -298,21 +269,19 @@ def _columns(
 
 
 @dataclass
-class _Skeleton:
-    """One message's layout: the bytes every message of this layout shares
-    (``fixed``, a mask over the message), its texts, and where each info entry's
-    numbers start and how many there are."""
+class _Skeleton(skeleton.Skeleton):
+    """One layout: its texts, and where each info entry's numbers start and how
+    many there are."""
 
-    fixed: NDArray[np.bool_]
     phase: str
     law: str
     spans: dict[str, list[tuple[int, int]]]
 
     @classmethod
     def of(cls, data: bytes, message: Any) -> _Skeleton | None:
-        """The skeleton of ``data``; None if protobuf does not decode it, or it is
-        not laid out as :class:`ControllerEncoder` writes (each field once, the
-        values packed) or the walk does not find what protobuf found."""
+        """The skeleton of ``data``; None if protobuf does not decode it, it is not
+        laid out as :class:`ControllerEncoder` writes (each field once, the values
+        packed), or the walk does not find the numbers protobuf found."""
         try:
             m = message.FromString(data)
         except Exception:  # the runtime's DecodeError
@@ -320,85 +289,41 @@ class _Skeleton:
         fixed = np.ones(len(data), dtype=bool)
         spans: dict[str, list[tuple[int, int]]] = {}
         try:
-            top = _fields(data, 0, len(data))
-            once = [f for f, *_ in top if f != 5]
-            if len(set(once)) != len(once):  # protobuf would keep the last: not ours
+            found = skeleton.fields(data, 0, len(data))
+            top = skeleton.once([f for f in found if f[0] != 5], _TOP)
+            if top is None:
                 return None
-            for number, kind, start, end in top:
-                if number in (1, 4):
-                    if kind != wire.I64:
-                        return None
-                    fixed[start:end] = False
-                elif number == 5:
-                    if kind != wire.LEN:
-                        return None
-                    entry = _fields(data, start, end)
-                    ids = [f for f, *_ in entry]
-                    if len(set(ids)) != len(ids) or not set(ids) <= {1, 2, 3}:
-                        return None
-                    name, values = "", None
-                    for f, k, a, b in entry:
-                        if k != wire.LEN:
-                            return None
-                        if f == 1:
-                            name = data[a:b].decode()
-                        elif f == 2:
-                            values = (a, b)
-                    if values is not None and values[1] > values[0]:
-                        a, b = values
-                        if (b - a) % 8:
-                            return None
-                        fixed[a:b] = False
-                        spans.setdefault(name, []).append((a, (b - a) // 8))
-                elif kind != wire.LEN or number not in (2, 3):
+            for number in (1, 4):  # the cycle and the solve time
+                if number in top:
+                    fixed[top[number][2] : top[number][3]] = False
+            for number, kind, start, end in found:
+                if number != 5:
+                    continue
+                if kind != wire.LEN:
                     return None
-        except (IndexError, UnicodeDecodeError, _Malformed):
+                entry = skeleton.once(skeleton.fields(data, start, end), _ENTRY)
+                if entry is None:
+                    return None
+                if 2 in entry and entry[2][3] > entry[2][2]:
+                    a, b = entry[2][2], entry[2][3]
+                    if (b - a) % 8:
+                        return None
+                    name = data[entry[1][2] : entry[1][3]].decode() if 1 in entry else ""
+                    fixed[a:b] = False
+                    spans.setdefault(name, []).append((a, (b - a) // 8))
+        except (skeleton.Malformed, UnicodeDecodeError):
             return None
-        found: dict[str, list[bytes]] = {}
+        got: dict[str, list[bytes]] = {}
         for e in m.info:
             if e.values:
-                found.setdefault(e.name, []).append(np.array(e.values, "<f8").tobytes())
+                got.setdefault(e.name, []).append(np.array(e.values, "<f8").tobytes())
         mine = {k: [data[a : a + 8 * c] for a, c in v] for k, v in spans.items()}
-        return cls(fixed, m.phase, m.controller, spans) if found == mine else None
+        return cls(fixed, m.phase, m.controller, spans) if got == mine else None
 
 
-class _Malformed(Exception):
-    """A message whose wire format the walk does not accept."""
-
-
-def _fields(data: bytes, start: int, end: int) -> list[tuple[int, int, int, int]]:
-    """The fields of the message in ``data[start:end]``: (number, wire type, start
-    and end of the payload); only the wire types the controller's schema uses."""
-    out = []
-    i = start
-    while i < end:
-        key, i = _varint(data, i)
-        number, kind = key >> 3, key & 7
-        if kind == wire.I64:
-            out.append((number, kind, i, i + 8))
-            i += 8
-        elif kind == wire.LEN:
-            size, i = _varint(data, i)
-            out.append((number, kind, i, i + size))
-            i += size
-        else:
-            raise _Malformed
-    if i != end:
-        raise _Malformed
-    return out
-
-
-def _varint(data: bytes, i: int) -> tuple[int, int]:
-    value = shift = 0
-    while True:
-        b = data[i]
-        value |= (b & 0x7F) << shift
-        i += 1
-        if not b & 0x80:
-            return value, i
-        shift += 7
-        if shift > 63:
-            raise _Malformed
+#: the wire types of ``Controller``'s fields but ``info``, and of ``ControllerInfo``'s
+_TOP = {1: wire.I64, 2: wire.LEN, 3: wire.LEN, 4: wire.I64}
+_ENTRY = {1: wire.LEN, 2: wire.LEN, 3: wire.LEN}
 
 
 def read_reference(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:

@@ -206,27 +206,25 @@ class _Parts:
 
 
 def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
-    fields = can_fields(log)
-    total = len(fields)
+    frames = can_channel.columns(log)
+    total = frames.count
     if total == 0:
         return _frame_by_frame_audit(log, codec, nodes)
-    times, ident, ext, fd, _, err, rx, payloads = zip(*fields, strict=True)
-    t_ns = np.array(times, dtype=np.int64)
-    try:
-        ids = np.array(ident, dtype=np.int64)
-    except OverflowError:  # an id beyond 64 bits: not a CAN id, -1 stands for it
-        ids = np.array([i if -(1 << 63) <= i < 1 << 63 else -1 for i in ident], dtype=np.int64)
-    is_ext = np.array(ext, dtype=bool)
-    is_fd = np.array(fd, dtype=bool)
+    t_ns, ids, is_ext, is_fd, lengths = (
+        frames.t_ns,
+        frames.ident,
+        frames.extended,
+        frames.fd,
+        frames.length,
+    )
     # records that are not CAN frames (frame_problem, vectorised) never decode, nor do
     # error and extended-id frames (an exo-hil DBC has 11-bit ids only)
-    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=total)
     valid = (
         (ids >= 0)
         & (ids < np.where(is_ext, 1 << 29, 1 << 11))
         & np.where(is_fd, np.isin(lengths, sorted(FD_PAYLOAD_SIZES)), lengths <= 8)
     )
-    plain = valid & ~(is_ext | np.array(err, dtype=bool))
+    plain = valid & ~(is_ext | frames.error)
     decoders = {}
     for fid in np.unique(ids[plain]).tolist():
         try:
@@ -235,13 +233,13 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
             continue
         except ValueError:  # a layout the batch decoder does not take
             return _frame_by_frame_audit(log, codec, nodes)
-    is_rx = np.array(rx, dtype=bool)
+    is_rx = frames.rx
     index = {node: i for i, node in enumerate(nodes)}
     cmd, status = _Parts(len(nodes)), _Parts(len(nodes))
     decoded = n_cmd = n_status = 0
     for fid, decoder in decoders.items():
         rows = np.flatnonzero((ids == fid) & plain)
-        cols = decoder.decode([payloads[r] for r in rows], is_fd[rows])
+        cols = decoder.decode_padded(frames.payload[rows], lengths[rows], is_fd[rows])
         decoded += cols.count
         ok_rows = rows[cols.ok]
         spec = decoder.spec

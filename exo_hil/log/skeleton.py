@@ -1,0 +1,146 @@
+"""Reading a channel's messages as byte matrices, one per layout ("skeleton").
+
+The session writes the messages of a hot channel by hand (:mod:`exo_hil.log.wire`),
+from constant parts and numbers of fixed width, so the messages of one layout are the
+same bytes but for those numbers (and, on ``/can``, the payloads, of fixed length).
+A reader parses one message of a layout with the protobuf runtime, walks its wire
+format for where the free bytes are (:class:`Skeleton`), and takes every message
+whose other bytes are the skeleton's as a row of one matrix: its tags and lengths are
+then the skeleton's, so protobuf would parse it the same way (a fixed-width number
+or a payload takes any bits), and its values are slices of the matrix.
+
+What no skeleton takes (a damaged message, another writer's layout, and every message
+of a length once it has had :data:`TRIES` skeletons: texts that change every cycle)
+is the reader's to parse one message at a time, as its reference reader does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from exo_hil.log import wire
+
+#: skeletons tried per message length before the rest of that length is left to the
+#: reader's per-message path
+TRIES = 8
+#: :attr:`Grouping.which` of a message no skeleton took
+ALONE = -1
+
+
+class Malformed(Exception):
+    """A message whose wire format a skeleton's walk does not accept."""
+
+
+@dataclass
+class Skeleton:
+    """The bytes every message of one layout shares: ``fixed``, a mask over the
+    message (False where a number or a payload is)."""
+
+    fixed: NDArray[np.bool_]
+
+
+S = TypeVar("S", bound=Skeleton)
+
+
+@dataclass
+class Grouping(Generic[S]):
+    """The messages of a topic by skeleton."""
+
+    #: per message: the index of its skeleton, or :data:`ALONE`
+    which: NDArray[np.int64]
+    skeletons: list[S]
+    #: per skeleton: the bytes of its messages, one row each, in log order
+    matrices: list[NDArray[np.uint8]]
+
+
+def group(messages: Sequence[bytes], skeleton_of: Callable[[bytes], S | None]) -> Grouping[S]:
+    """Group ``messages`` by skeleton; ``skeleton_of`` makes one from a message (None:
+    it does not decode, or is not laid out as the channel's writer lays it out)."""
+    n = len(messages)
+    which = np.full(n, ALONE, dtype=np.int64)
+    skeletons: list[S] = []
+    matrices: list[NDArray[np.uint8]] = []
+    lengths = np.fromiter(map(len, messages), dtype=np.int64, count=n)
+    for length in np.unique(lengths).tolist():
+        rows = np.flatnonzero(lengths == length)
+        body = np.frombuffer(b"".join([messages[i] for i in rows.tolist()]), dtype=np.uint8)
+        matrix = body.reshape(len(rows), length)
+        left = np.ones(len(rows), dtype=bool)
+        for _ in range(TRIES):
+            if not left.any():
+                break
+            first = int(np.argmax(left))
+            sk = skeleton_of(messages[int(rows[first])])
+            if sk is None:
+                left[first] = False  # the reader's, one message at a time
+                continue
+            fixed = sk.fixed
+            same = left & (matrix[:, fixed] == matrix[first, fixed]).all(axis=1)
+            which[rows[same]] = len(skeletons)
+            skeletons.append(sk)
+            matrices.append(matrix[same])
+            left &= ~same
+    return Grouping(which, skeletons, matrices)
+
+
+#: one field of a message: (number, wire type, start and end of its payload)
+Field = tuple[int, int, int, int]
+
+
+def fields(data: bytes, start: int, end: int) -> list[Field]:
+    """The fields of the message in ``data[start:end]``, in order (varint, I64 and
+    LEN fields; any other wire type, or a field that runs past ``end``, is
+    :class:`Malformed`)."""
+    out = []
+    i = start
+    while i < end:
+        key, i = _varint(data, i)
+        number, kind = key >> 3, key & 7
+        if kind == wire.I64:
+            out.append((number, kind, i, i + 8))
+            i += 8
+        elif kind == wire.LEN:
+            size, j = _varint(data, i)
+            out.append((number, kind, j, j + size))
+            i = j + size
+        elif kind == wire.VARINT:
+            _, j = _varint(data, i)
+            out.append((number, kind, i, j))
+            i = j
+        else:
+            raise Malformed
+    if i != end:
+        raise Malformed
+    return out
+
+
+def once(found: list[Field], allowed: dict[int, int]) -> dict[int, Field] | None:
+    """``found`` by field number if each is in ``allowed`` (number -> wire type) with
+    that wire type and at most once (protobuf keeps the last of a scalar written twice:
+    no skeleton may guess which), else None."""
+    out: dict[int, Field] = {}
+    for f in found:
+        if allowed.get(f[0]) != f[1] or f[0] in out:
+            return None
+        out[f[0]] = f
+    return out
+
+
+def _varint(data: bytes, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        if i >= len(data):
+            raise Malformed
+        b = data[i]
+        value |= (b & 0x7F) << shift
+        i += 1
+        if not b & 0x80:
+            return value, i
+        shift += 7
+        if shift > 63:
+            raise Malformed
