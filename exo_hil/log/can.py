@@ -273,7 +273,7 @@ class _Batch(skeleton.Skeleton):
             frames = message.FromString(data).frames
         except Exception:  # the runtime's DecodeError
             return None
-        fixed = np.ones(len(data), dtype=bool)
+        care = skeleton.care_for(data)
         t_at, data_at, data_end = [], [], []
         try:
             for number, kind, start, end in skeleton.fields(data, 0, len(data)):
@@ -285,8 +285,8 @@ class _Batch(skeleton.Skeleton):
                 t_at.append(frame[1][2])
                 data_at.append(frame[9][2])
                 data_end.append(frame[9][3])
-                fixed[frame[1][2] : frame[1][3]] = False
-                fixed[frame[9][2] : frame[9][3]] = False
+                care[frame[1][2] : frame[1][3]] = skeleton.FREE
+                care[frame[9][2] : frame[9][3]] = skeleton.FREE
         except skeleton.Malformed:
             return None
         if len(frames) != len(t_at):
@@ -295,7 +295,7 @@ class _Batch(skeleton.Skeleton):
             if _STAMP.unpack_from(data, t - 1)[1] != f.timestamp_ns or data[d:e] != f.data:
                 return None
         meta = np.array([_frame_meta(f) for f in frames], dtype=np.int64).reshape(-1, 9)
-        return cls(fixed, meta, np.array(t_at, dtype=np.int64), np.array(data_at, dtype=np.int64))
+        return cls(care, meta, np.array(t_at, dtype=np.int64), np.array(data_at, dtype=np.int64))
 
 
 #: the wire types of ``CanFrame``'s fields

@@ -286,7 +286,7 @@ class _Skeleton(skeleton.Skeleton):
             m = message.FromString(data)
         except Exception:  # the runtime's DecodeError
             return None
-        fixed = np.ones(len(data), dtype=bool)
+        care = skeleton.care_for(data)
         spans: dict[str, list[tuple[int, int]]] = {}
         try:
             found = skeleton.fields(data, 0, len(data))
@@ -295,7 +295,7 @@ class _Skeleton(skeleton.Skeleton):
                 return None
             for number in (1, 4):  # the cycle and the solve time
                 if number in top:
-                    fixed[top[number][2] : top[number][3]] = False
+                    care[top[number][2] : top[number][3]] = skeleton.FREE
             for number, kind, start, end in found:
                 if number != 5:
                     continue
@@ -309,7 +309,7 @@ class _Skeleton(skeleton.Skeleton):
                     if (b - a) % 8:
                         return None
                     name = data[entry[1][2] : entry[1][3]].decode() if 1 in entry else ""
-                    fixed[a:b] = False
+                    care[a:b] = skeleton.FREE
                     spans.setdefault(name, []).append((a, (b - a) // 8))
         except (skeleton.Malformed, UnicodeDecodeError):
             return None
@@ -318,7 +318,7 @@ class _Skeleton(skeleton.Skeleton):
             if e.values:
                 got.setdefault(e.name, []).append(np.array(e.values, "<f8").tobytes())
         mine = {k: [data[a : a + 8 * c] for a, c in v] for k, v in spans.items()}
-        return cls(fixed, m.phase, m.controller, spans) if got == mine else None
+        return cls(care, m.phase, m.controller, spans) if got == mine else None
 
 
 #: the wire types of ``Controller``'s fields but ``info``, and of ``ControllerInfo``'s

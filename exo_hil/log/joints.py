@@ -15,11 +15,12 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from exo_hil.log import wire
+from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import foxglove_schema, message_class
 
@@ -120,7 +121,135 @@ def decode(data: bytes) -> object:
 
 def read(log: SessionLog, topic: str) -> JointSeries:
     """Every message of ``topic``; messages with another joint count than the first
-    one are counted in ``log.undecodable`` and left out."""
+    one are counted in ``log.undecodable`` and left out.
+
+    Columnar (:mod:`exo_hil.log.skeleton`): the messages of one joint set differ
+    only in their stamp's varints and their doubles, so each joint's values are
+    slices of its layout's byte matrix; what no skeleton takes is parsed one message
+    at a time, as :func:`read_reference` does, which this agrees with bit for bit."""
+    raw = log.raw(topic)
+    cls = message_class(SCHEMA_NAME, schema_data())
+    grouping = skeleton.group([d for _, d in raw], lambda data: _States.of(data, cls))
+    which, sks = grouping.which, grouping.skeletons
+    alone: dict[int, tuple[list[str], list[float]]] = {}
+    for i in np.flatnonzero(which == skeleton.ALONE).tolist():
+        try:
+            joints = cls.FromString(raw[i][1]).joints
+        except Exception:  # the runtime's DecodeError: a damaged message
+            which[i] = _DAMAGED
+            continue
+        row: list[float] = []
+        for j in joints:
+            row += (j.position, j.velocity, j.effort)
+        alone[i] = ([j.name for j in joints], row)
+    decoded = np.flatnonzero(which != _DAMAGED)
+    names: list[str] = []
+    if len(decoded):
+        s0 = int(which[decoded[0]])
+        names = sks[s0].names if s0 >= 0 else alone[int(decoded[0])][0]
+    n = len(names)
+    size = np.full(len(raw), -1, dtype=np.int64)  # the joints of each message
+    took = which >= 0
+    size[took] = np.array([len(sk.names) for sk in sks], dtype=np.int64)[which[took]]
+    for i, (joint_names, _) in alone.items():
+        size[i] = len(joint_names)
+    bad = int((which == _DAMAGED).sum()) + int(np.count_nonzero((size != n) & (which != _DAMAGED)))
+    if bad:
+        log.undecodable[topic] = log.undecodable.get(topic, 0) + bad
+    kept = np.flatnonzero((size == n) & (which != _DAMAGED))
+    where = which[kept]
+    flat = np.empty((len(kept), n * 3), dtype=np.float64)
+    for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
+        if len(sk.names) != n:
+            continue
+        at = sk.at  # per value: its offset, -1 where the field is absent (0.0)
+        cols = np.ascontiguousarray(matrix[:, np.maximum(at, 0)[:, None] + np.arange(8)])
+        values = cols.view("<f8")[..., 0]
+        values[:, at < 0] = 0.0
+        flat[where == s] = values
+    for j in np.flatnonzero(where < 0).tolist():
+        flat[j] = alone[int(kept[j])][1]
+    times = np.fromiter((raw[i][0] for i in kept.tolist()), dtype=np.int64, count=len(kept))
+    shaped = flat.reshape(len(kept), n, 3)
+    return JointSeries(
+        t_ns=times,
+        names=names,
+        position=shaped[:, :, 0],
+        velocity=shaped[:, :, 1],
+        effort=shaped[:, :, 2],
+    )
+
+
+#: ``which`` of a message that does not decode
+_DAMAGED = -2
+
+
+@dataclass
+class _States(skeleton.Skeleton):
+    """One layout of ``foxglove.JointStates``: the joints' names, and per joint the
+    offsets of its position, velocity and effort (-1: absent, protobuf's 0.0)."""
+
+    names: list[str]
+    at: NDArray[np.int64]
+
+    @classmethod
+    def of(cls, data: bytes, message: Any) -> _States | None:
+        """The layout of ``data``; None if protobuf does not decode it, it is not laid
+        out as :class:`JointStatesEncoder` writes (each field once but the joints, a
+        stamp of varints shorter than ten bytes), or the walk does not find the values
+        protobuf found."""
+        try:
+            joints = message.FromString(data).joints
+        except Exception:  # the runtime's DecodeError
+            return None
+        care = skeleton.care_for(data)
+        names: list[str] = []
+        at: list[int] = []
+        try:
+            found = skeleton.fields(data, 0, len(data))
+            for number, kind, start, end in found:
+                if (number, kind) == (1, wire.LEN):
+                    stamp = skeleton.once(skeleton.fields(data, start, end), _STAMP)
+                    if stamp is None:
+                        return None
+                    for _, _, a, b in stamp.values():
+                        if b - a > 9:  # a longer varint may not parse as any value
+                            return None
+                        care[a:b] = skeleton.VARINT_BYTE
+                elif (number, kind) == (2, wire.LEN):
+                    joint = skeleton.once(skeleton.fields(data, start, end), _JOINT)
+                    if joint is None:
+                        return None
+                    name = joint.get(1)
+                    names.append(data[name[2] : name[3]].decode() if name else "")
+                    for value in (2, 3, 5):
+                        f = joint.get(value)
+                        at.append(f[2] if f else -1)
+                        if f:
+                            care[f[2] : f[3]] = skeleton.FREE
+                else:
+                    return None
+            if [f[0] for f in found].count(1) > 1:
+                return None
+        except (skeleton.Malformed, UnicodeDecodeError):
+            return None
+        offsets = np.array(at, dtype=np.int64)
+        mine = [struct.unpack_from("<d", data, a)[0] if a >= 0 else 0.0 for a in offsets.tolist()]
+        theirs = [x for j in joints for x in (j.position, j.velocity, j.effort)]
+        same = names == [j.name for j in joints] and struct.pack(
+            f"<{len(mine)}d", *mine
+        ) == struct.pack(f"<{len(theirs)}d", *theirs)
+        return cls(care, names, offsets) if same else None
+
+
+#: the wire types of ``google.protobuf.Timestamp``'s fields and ``foxglove.JointState``'s
+_STAMP = {1: wire.VARINT, 2: wire.VARINT}
+_JOINT = {1: wire.LEN, 2: wire.I64, 3: wire.I64, 4: wire.I64, 5: wire.I64}
+
+
+def read_reference(log: SessionLog, topic: str) -> JointSeries:
+    """:func:`read`, one message at a time through the protobuf runtime: the reference
+    the columnar reader is tested against."""
     cls = message_class(SCHEMA_NAME, schema_data())
     times: list[int] = []
     rows: list[list[float]] = []

@@ -7,7 +7,8 @@ A reader parses one message of a layout with the protobuf runtime, walks its wir
 format for where the free bytes are (:class:`Skeleton`), and takes every message
 whose other bytes are the skeleton's as a row of one matrix: its tags and lengths are
 then the skeleton's, so protobuf would parse it the same way (a fixed-width number
-or a payload takes any bits), and its values are slices of the matrix.
+or a payload takes any bits, a varint of the same length any value), and its values
+are slices of the matrix.
 
 What no skeleton takes (a damaged message, another writer's layout, and every message
 of a length once it has had :data:`TRIES` skeletons: texts that change every cycle)
@@ -36,12 +37,27 @@ class Malformed(Exception):
     """A message whose wire format a skeleton's walk does not accept."""
 
 
+#: :attr:`Skeleton.care` of a byte every message of the layout shares
+SAME = 0xFF
+#: of a byte of a varint whose value may change but not its length (the varint's
+#: continuation bits must be the skeleton's)
+VARINT_BYTE = 0x80
+#: of a byte of a fixed-width number or a payload: any bits
+FREE = 0x00
+
+
 @dataclass
 class Skeleton:
-    """The bytes every message of one layout shares: ``fixed``, a mask over the
-    message (False where a number or a payload is)."""
+    """What every message of one layout shares: ``care``, per byte of the message,
+    the bits that must be the skeleton's (:data:`SAME`, :data:`VARINT_BYTE` or
+    :data:`FREE`)."""
 
-    fixed: NDArray[np.bool_]
+    care: NDArray[np.uint8]
+
+
+def care_for(data: bytes) -> NDArray[np.uint8]:
+    """A :attr:`Skeleton.care` of ``data`` with every byte :data:`SAME`, to free."""
+    return np.full(len(data), SAME, dtype=np.uint8)
 
 
 S = TypeVar("S", bound=Skeleton)
@@ -79,8 +95,9 @@ def group(messages: Sequence[bytes], skeleton_of: Callable[[bytes], S | None]) -
             if sk is None:
                 left[first] = False  # the reader's, one message at a time
                 continue
-            fixed = sk.fixed
-            same = left & (matrix[:, fixed] == matrix[first, fixed]).all(axis=1)
+            cols = np.flatnonzero(sk.care)
+            bits = sk.care[cols]
+            same = left & ((matrix[:, cols] & bits) == (matrix[first, cols] & bits)).all(axis=1)
             which[rows[same]] = len(skeletons)
             skeletons.append(sk)
             matrices.append(matrix[same])
