@@ -79,6 +79,7 @@ import can
 from exo_hil.can.codec import Codec
 from exo_hil.config import load_config
 from exo_hil.config.schema import Config
+from exo_hil.errors import SessionInterrupted
 from exo_hil.profiles.exo_master import DriveMaster
 from exo_hil.runtime.clock import RealtimeClock, make_clock, realtime_os
 from exo_hil.runtime.controllers import build_controller
@@ -143,7 +144,7 @@ def _cross_process_cpu(
             _cpu_s(broker),
         )
         t0 = time.perf_counter()
-        res = run_session(cfg, RunOptions(log_path=log, sim="process"))
+        res = _session(cfg, RunOptions(log_path=log, sim="process"))
         wall = time.perf_counter() - t0
         after = (
             resource.getrusage(resource.RUSAGE_SELF),
@@ -316,7 +317,7 @@ def _instrumented(cfg: Config, log: Path, sim: str) -> tuple[SessionResult, Brea
 
     setattr(runner, "build_controller", timed_controller)  # noqa: B010
     try:
-        res = run_session(cfg, RunOptions(log_path=log, sim=sim))
+        res = _session(cfg, RunOptions(log_path=log, sim=sim))
     finally:
         setattr(runner, "build_controller", build)  # noqa: B010
         bd.restore()
@@ -472,6 +473,15 @@ def _names(
     return names
 
 
+def _session(cfg: Config, opts: RunOptions) -> SessionResult:
+    """:func:`run_session`; the benchmark stops where its user stopped the session (Ctrl-C
+    or SIGTERM: the session safe-stops and ends with 130, which is no figure)."""
+    res = run_session(cfg, opts)
+    if res.exit_code == SessionInterrupted.exit_code:
+        raise KeyboardInterrupt
+    return res
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=20.0)
@@ -563,7 +573,7 @@ def main() -> int:
                 ratio = relay.run_wall_s / relay.run_cycles / (res.run_wall_s / res.run_cycles)
                 print(f"cross-process ring vs relay: {ratio:.2f}× faster per cycle")
         t0, ticks = time.perf_counter(), host_ticks()
-        res = run_session(cfg, RunOptions(log_path=tmp / "inprocess.mcap", sim="inprocess"))
+        res = _session(cfg, RunOptions(log_path=tmp / "inprocess.mcap", sim="inprocess"))
         wall = time.perf_counter() - t0
         target = f"≥ 10× real time (≤ 100 µs a cycle); {steal_since(ticks)}"
         print(_row("in-process", res, wall, target), flush=True)
@@ -636,9 +646,7 @@ def main() -> int:
                 )
                 label = session if name == "default" else f"{session} {name}"
                 t0, ticks = time.perf_counter(), host_ticks()
-                res = run_session(
-                    rt_cfg, RunOptions(log_path=tmp / f"realtime-{session}-{name}.mcap")
-                )
+                res = _session(rt_cfg, RunOptions(log_path=tmp / f"realtime-{session}-{name}.mcap"))
                 row = realtime_row(label, res, time.perf_counter() - t0)
                 print(f"{row}; {steal_since(ticks)}", flush=True)
         print(f"floor after, plain:          {floor_loop(floor_s)}", flush=True)
@@ -651,4 +659,10 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:
+        print(
+            "bench_run: interrupted; no figures for the session that was stopped", file=sys.stderr
+        )
+        sys.exit(SessionInterrupted.exit_code)
