@@ -95,14 +95,28 @@ def group(messages: Sequence[bytes], skeleton_of: Callable[[bytes], S | None]) -
             if sk is None:
                 left[first] = False  # the reader's, one message at a time
                 continue
-            cols = np.flatnonzero(sk.care)
-            bits = sk.care[cols]
-            same = left & ((matrix[:, cols] & bits) == (matrix[first, cols] & bits)).all(axis=1)
+            same = left & _matches(matrix, sk.care, first)
             which[rows[same]] = len(skeletons)
             skeletons.append(sk)
-            matrices.append(matrix[same])
+            matrices.append(matrix if same.all() else matrix[same])
             left &= ~same
     return Grouping(which, skeletons, matrices)
+
+
+#: rows compared at a time (bounds the temporaries of a long log's matrix)
+_BLOCK = 1 << 15
+
+
+def _matches(matrix: NDArray[np.uint8], care: NDArray[np.uint8], first: int) -> NDArray[np.bool_]:
+    """Per row of ``matrix``: its bits under ``care`` are those of row ``first``."""
+    cols = np.flatnonzero(care)
+    bits = care[cols]
+    want = matrix[first, cols] & bits
+    out = np.empty(len(matrix), dtype=bool)
+    for lo in range(0, len(matrix), _BLOCK):
+        block = matrix[lo : lo + _BLOCK, cols]
+        out[lo : lo + _BLOCK] = ((block & bits) == want).all(axis=1)
+    return out
 
 
 #: one field of a message: (number, wire type, start and end of its payload)

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exo_hil.log import controller as controller_channel
-from exo_hil.log import wire
+from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import message_class
 
@@ -172,3 +172,16 @@ def test_a_steady_log_is_parsed_by_protobuf_once_per_layout(
     series = controller_channel.read(_log(messages))
     assert len(series.t_ns) == 600 and series.phase[::200] == ["move", "run", "ramp"]
     assert len(parsed) == 3  # one skeleton per phase
+
+
+def test_rows_compared_in_blocks_give_the_same_series(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A long log's rows are matched block by block: blocks of 3 rows, two layouts of
+    one length interleaved across the blocks' edges."""
+    monkeypatch.setattr(skeleton, "_BLOCK", 3)
+    enc = controller_channel.ControllerEncoder()
+    phases = ["move", "ramp", "ramp", "move", "move", "move", "ramp", "move", "ramp", "ramp"]
+    messages = [enc.encode(i, p, "mfacc", 1e-5, {"u": float(i)}) for i, p in enumerate(phases)]
+    series = controller_channel.read(_log(messages))
+    assert series.phase == phases
+    assert series.values["u"][:, 0].tolist() == [float(i) for i in range(10)]
+    _same_series(_log(messages), _log(messages), None)
