@@ -5,11 +5,14 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
 from exo_hil.config import load_config
+from exo_hil.log.schema import message_class
 from exo_hil.runtime.runner import RunOptions, run_session
 from exo_hil.runtime.session import SessionResult
 
@@ -46,3 +49,24 @@ def killed_writer(path: Path, cycles: int, *, chunk_size: int = 4096) -> None:
         """
     )
     subprocess.run([sys.executable, "-c", script], check=True, timeout=120)
+
+
+@pytest.fixture
+def count_parses(monkeypatch: pytest.MonkeyPatch) -> Callable[[ModuleType], list[int]]:
+    """``count_parses(channel)`` makes ``channel``'s reader parse through a protobuf
+    class that records each message it parses (its length, in the returned list)."""
+
+    def install(channel: ModuleType) -> list[int]:
+        real = message_class(channel.SCHEMA_NAME, channel.schema_data())
+        parsed: list[int] = []
+
+        class Counting:
+            @staticmethod
+            def FromString(data: bytes) -> object:
+                parsed.append(len(data))
+                return real.FromString(data)
+
+        monkeypatch.setattr(channel, "message_class", lambda *_: Counting)
+        return parsed
+
+    return install

@@ -5,10 +5,11 @@ omits the zero fields), repeated fields and damaged messages."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -131,17 +132,10 @@ def test_a_field_written_twice_is_read_as_protobuf_reads_it() -> None:
     _agree([good, twice, good])
 
 
-def test_a_session_batch_is_parsed_by_protobuf_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = message_class(can_channel.SCHEMA_NAME, can_channel.schema_data())
-    parsed: list[int] = []
-
-    class Counting:
-        @staticmethod
-        def FromString(data: bytes) -> object:
-            parsed.append(len(data))
-            return real.FromString(data)
-
-    monkeypatch.setattr(can_channel, "message_class", lambda *_: Counting)
+def test_a_session_batch_is_parsed_by_protobuf_once(
+    count_parses: Callable[[ModuleType], list[int]],
+) -> None:
+    parsed = count_parses(can_channel)
     messages = []
     for i in range(100):
         batch = can_channel.CanBatch()

@@ -7,8 +7,9 @@ values, a field twice)."""
 from __future__ import annotations
 
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -150,19 +151,10 @@ def test_a_damaged_first_message_leaves_the_rest_columnar() -> None:
 
 
 def test_a_steady_log_is_parsed_by_protobuf_once_per_layout(
-    monkeypatch: pytest.MonkeyPatch,
+    count_parses: Callable[[ModuleType], list[int]],
 ) -> None:
     """The point of the reader: a session's cycles are not parsed one by one."""
-    real = message_class(controller_channel.SCHEMA_NAME, controller_channel.schema_data())
-    parsed: list[int] = []
-
-    class Counting:
-        @staticmethod
-        def FromString(data: bytes) -> object:
-            parsed.append(len(data))
-            return real.FromString(data)
-
-    monkeypatch.setattr(controller_channel, "message_class", lambda *_: Counting)
+    parsed = count_parses(controller_channel)
     enc = controller_channel.ControllerEncoder()
     messages = [
         enc.encode(i, phase, "mfacc", 1e-5 * i, {"u": [float(i), 1.0], "qp": "piqp"})

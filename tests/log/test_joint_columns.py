@@ -5,10 +5,11 @@ messages another writer laid out, repeated fields and damaged messages."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -96,18 +97,9 @@ def test_a_joint_written_with_a_value_twice_is_read_as_protobuf_reads_it() -> No
 
 
 def test_a_session_is_parsed_by_protobuf_once_per_stamp_layout(
-    monkeypatch: pytest.MonkeyPatch,
+    count_parses: Callable[[ModuleType], list[int]],
 ) -> None:
-    real = _cls()
-    parsed: list[int] = []
-
-    class Counting:
-        @staticmethod
-        def FromString(data: bytes) -> object:
-            parsed.append(len(data))
-            return real.FromString(data)  # type: ignore[attr-defined]
-
-    monkeypatch.setattr(joints_channel, "message_class", lambda *_: Counting)
+    parsed = count_parses(joints_channel)
     enc = joints_channel.JointStatesEncoder(["hip", "knee"])
     t0 = 1_766_300_000_000_000_000 + 1_000_000  # nanos of 7 bits and more: one varint length
     messages = [
