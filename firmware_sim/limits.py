@@ -1,10 +1,12 @@
 """The drive's safety limits as pure functions: the torque clamp and the fault checks.
 
 Every path of the drive firmware (the scalar reference :class:`~firmware_sim.reference.
-ReferenceDrive` and the vectorised :class:`~firmware_sim.bank.DriveBank`) decides with
-these: one amplitude/slew clamp, one test per fault cause, one status-window map. The
-bank's array twins (``*_array``) take the same arguments as arrays and are held bit
-for bit equal to the scalar ones by ``tests/firmware/test_bank.py``.
+ReferenceDrive`, and the bus side that feeds it) decides with these: one amplitude/slew
+clamp, one test per fault cause, one status-window map. The array twins (``*_array``)
+take the same arguments as arrays, for drives stepped as one bank, and are held bit
+for bit equal to the scalar ones by ``tests/firmware/test_limits.py``. (A numpy bank
+built on them, branch ``bank``, is not merged: at 5–8 drives it cost 2–2.6× the
+scalar drives, numpy's fixed cost per call; see ``docs/performance.md``.)
 """
 
 from __future__ import annotations
