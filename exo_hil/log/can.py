@@ -184,15 +184,11 @@ def columns(log: SessionLog) -> CanColumns:
         return cached  # type: ignore[no-any-return]
     raw = log.raw(TOPIC)
     cls = message_class(SCHEMA_NAME, schema_data())
-    grouping = skeleton.group([d for _, d in raw], lambda data: _Batch.of(data, cls))
+    messages = [d for _, d in raw]
+    grouping = skeleton.group(messages, lambda data: _Batch.of(data, cls))
+    alone = skeleton.parse_alone(grouping, messages, cls, lambda m: list(m.frames))
     which, sks = grouping.which, grouping.skeletons
-    alone: dict[int, list[Any]] = {}
-    for i in np.flatnonzero(which == skeleton.ALONE).tolist():
-        try:
-            alone[i] = list(cls.FromString(raw[i][1]).frames)
-        except Exception:  # the runtime's DecodeError: a damaged message
-            which[i] = -2
-    damaged = int((which == -2).sum())
+    damaged = int((which == skeleton.DAMAGED).sum())
     if _first_count(log) and damaged:
         log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + damaged
     per_message = np.zeros(len(raw), dtype=np.int64)
@@ -203,11 +199,11 @@ def columns(log: SessionLog) -> CanColumns:
     start = np.concatenate(([0], np.cumsum(per_message)[:-1])) if len(raw) else per_message
     total = int(per_message.sum())
     longest = max(
-        [int(sk.meta[:, 8].max(initial=0)) for sk in sks]
+        [int(sk.meta[:, _LEN].max(initial=0)) for sk in sks]
         + [len(f.data) for frames in alone.values() for f in frames]
         + [0]
     )
-    meta = np.zeros((total, 9), dtype=np.int64)  # id, 6 flags, sender, length
+    meta = np.zeros((total, len(_META)), dtype=np.int64)
     t_ns = np.zeros(total, dtype=np.int64)
     payload = np.zeros((total, longest), dtype=np.uint8)
     for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
@@ -215,9 +211,9 @@ def columns(log: SessionLog) -> CanColumns:
         meta[rows] = sk.meta
         stamps = np.ascontiguousarray(matrix[:, sk.t_at[:, None] + np.arange(8)])
         t_ns[rows] = stamps.view("<i8")[..., 0]
-        for n in np.unique(sk.meta[:, 8]).tolist():
+        for n in np.unique(sk.meta[:, _LEN]).tolist():
             if n:
-                slots = np.flatnonzero(sk.meta[:, 8] == n)
+                slots = np.flatnonzero(sk.meta[:, _LEN] == n)
                 at = sk.data_at[slots][:, None] + np.arange(n)
                 payload[rows[:, slots], :n] = matrix[:, at]
     for i, frames in alone.items():
@@ -226,17 +222,16 @@ def columns(log: SessionLog) -> CanColumns:
             meta[row] = _frame_meta(f)
             t_ns[row] = np.uint64(f.timestamp_ns).astype(np.int64)
             payload[row, : len(f.data)] = np.frombuffer(f.data, dtype=np.uint8)
-    flags = meta[:, 1:7].astype(bool)
     out = CanColumns(
         t_ns=t_ns,
-        ident=meta[:, 0].copy(),
-        extended=flags[:, 0].copy(),
-        fd=flags[:, 1].copy(),
-        brs=flags[:, 2].copy(),
-        error=flags[:, 3].copy(),
-        rx=flags[:, 4].copy(),
-        foreign=meta[:, 7] == 1,
-        length=meta[:, 8].copy(),
+        ident=meta[:, _ID].copy(),
+        extended=meta[:, _EXT] != 0,
+        fd=meta[:, _FD] != 0,
+        brs=meta[:, _BRS] != 0,
+        error=meta[:, _ERR] != 0,
+        rx=meta[:, _RX] != 0,
+        foreign=meta[:, _SENDER] == 1,
+        length=meta[:, _LEN].copy(),
         payload=payload,
     )
     log.cache["can_columns"] = out
@@ -251,8 +246,13 @@ def _first_count(log: SessionLog) -> bool:
 
 
 def _frame_meta(f: Any) -> list[int]:
-    """id, extended, fd, brs, error, rx, (spare), sender, length of a decoded frame."""
-    return [f.id, f.extended, f.fd, f.brs, f.error, f.direction == 0, 0, f.sender, len(f.data)]
+    """A decoded frame's fields, in the order of :data:`_META`."""
+    return [f.id, f.extended, f.fd, f.brs, f.error, f.direction == 0, f.sender, len(f.data)]
+
+
+#: the columns of a frame's fields (:func:`_frame_meta`), and their indexes
+_META = ("id", "extended", "fd", "brs", "error", "rx", "sender", "length")
+_ID, _EXT, _FD, _BRS, _ERR, _RX, _SENDER, _LEN = range(len(_META))
 
 
 @dataclass
@@ -294,7 +294,7 @@ class _Batch(skeleton.Skeleton):
         for f, t, d, e in zip(frames, t_at, data_at, data_end, strict=True):
             if _STAMP.unpack_from(data, t - 1)[1] != f.timestamp_ns or data[d:e] != f.data:
                 return None
-        meta = np.array([_frame_meta(f) for f in frames], dtype=np.int64).reshape(-1, 9)
+        meta = np.array([_frame_meta(f) for f in frames], dtype=np.int64).reshape(-1, len(_META))
         return cls(care, meta, np.array(t_at, dtype=np.int64), np.array(data_at, dtype=np.int64))
 
 

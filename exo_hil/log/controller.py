@@ -203,24 +203,14 @@ def read(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
     :func:`read_reference` does, which this reader agrees with bit for bit."""
     raw = log.raw(TOPIC)
     cls = message_class(SCHEMA_NAME, schema_data())
-    grouping = skeleton.group([d for _, d in raw], lambda data: _Skeleton.of(data, cls))
+    messages = [d for _, d in raw]
+    grouping = skeleton.group(messages, lambda data: _Skeleton.of(data, cls))
+    alone = skeleton.parse_alone(grouping, messages, cls, _texts_and_entries)
     which = grouping.which
-    alone: dict[int, tuple[str, str, dict[str, list[list[float]]]]] = {}
-    for i in np.flatnonzero(which == skeleton.ALONE).tolist():
-        try:
-            m = cls.FromString(raw[i][1])
-        except Exception:  # the runtime's DecodeError: a damaged message
-            which[i] = _DAMAGED
-            continue
-        entries: dict[str, list[list[float]]] = {}
-        for e in m.info:
-            if e.values:
-                entries.setdefault(e.name, []).append(list(e.values))
-        alone[i] = (m.phase, m.controller, entries)
-    bad = int((which == _DAMAGED).sum())
+    bad = int((which == skeleton.DAMAGED).sum())
     if bad:
         log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
-    kept = np.flatnonzero(which != _DAMAGED)
+    kept = np.flatnonzero(which != skeleton.DAMAGED)
     where = which[kept]
     sks = grouping.skeletons
     texts = [
@@ -232,8 +222,14 @@ def read(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
     return ControllerSeries(times, [p for p, _ in texts], [w for _, w in texts], values)
 
 
-#: ``which`` of a message that does not decode
-_DAMAGED = -2
+def _texts_and_entries(m: Any) -> tuple[str, str, dict[str, list[list[float]]]]:
+    """A decoded message's phase, control law and numeric entries (by name, each
+    occurrence's values)."""
+    entries: dict[str, list[list[float]]] = {}
+    for e in m.info:
+        if e.values:
+            entries.setdefault(e.name, []).append(list(e.values))
+    return m.phase, m.controller, entries
 
 
 def _columns(

@@ -129,20 +129,11 @@ def read(log: SessionLog, topic: str) -> JointSeries:
     at a time, as :func:`read_reference` does, which this agrees with bit for bit."""
     raw = log.raw(topic)
     cls = message_class(SCHEMA_NAME, schema_data())
-    grouping = skeleton.group([d for _, d in raw], lambda data: _States.of(data, cls))
+    messages = [d for _, d in raw]
+    grouping = skeleton.group(messages, lambda data: _States.of(data, cls))
+    alone = skeleton.parse_alone(grouping, messages, cls, _names_and_values)
     which, sks = grouping.which, grouping.skeletons
-    alone: dict[int, tuple[list[str], list[float]]] = {}
-    for i in np.flatnonzero(which == skeleton.ALONE).tolist():
-        try:
-            joints = cls.FromString(raw[i][1]).joints
-        except Exception:  # the runtime's DecodeError: a damaged message
-            which[i] = _DAMAGED
-            continue
-        row: list[float] = []
-        for j in joints:
-            row += (j.position, j.velocity, j.effort)
-        alone[i] = ([j.name for j in joints], row)
-    decoded = np.flatnonzero(which != _DAMAGED)
+    decoded = np.flatnonzero(which != skeleton.DAMAGED)
     names: list[str] = []
     if len(decoded):
         s0 = int(which[decoded[0]])
@@ -153,10 +144,12 @@ def read(log: SessionLog, topic: str) -> JointSeries:
     size[took] = np.array([len(sk.names) for sk in sks], dtype=np.int64)[which[took]]
     for i, (joint_names, _) in alone.items():
         size[i] = len(joint_names)
-    bad = int((which == _DAMAGED).sum()) + int(np.count_nonzero((size != n) & (which != _DAMAGED)))
+    bad = int((which == skeleton.DAMAGED).sum()) + int(
+        np.count_nonzero((size != n) & (which != skeleton.DAMAGED))
+    )
     if bad:
         log.undecodable[topic] = log.undecodable.get(topic, 0) + bad
-    kept = np.flatnonzero((size == n) & (which != _DAMAGED))
+    kept = np.flatnonzero((size == n) & (which != skeleton.DAMAGED))
     where = which[kept]
     flat = np.empty((len(kept), n * 3), dtype=np.float64)
     for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
@@ -180,8 +173,12 @@ def read(log: SessionLog, topic: str) -> JointSeries:
     )
 
 
-#: ``which`` of a message that does not decode
-_DAMAGED = -2
+def _names_and_values(m: Any) -> tuple[list[str], list[float]]:
+    """A decoded message's joint names and (position, velocity, effort) of each."""
+    row: list[float] = []
+    for j in m.joints:
+        row += (j.position, j.velocity, j.effort)
+    return [j.name for j in m.joints], row
 
 
 @dataclass

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +31,8 @@ from exo_hil.log import wire
 TRIES = 8
 #: :attr:`Grouping.which` of a message no skeleton took
 ALONE = -1
+#: ... of one that protobuf does not decode either (after :func:`parse_alone`)
+DAMAGED = -2
 
 
 class Malformed(Exception):
@@ -101,6 +103,27 @@ def group(messages: Sequence[bytes], skeleton_of: Callable[[bytes], S | None]) -
             matrices.append(matrix if same.all() else matrix[same])
             left &= ~same
     return Grouping(which, skeletons, matrices)
+
+
+T = TypeVar("T")
+
+
+def parse_alone(
+    grouping: Grouping[Any], messages: Sequence[bytes], message: Any, take: Callable[[Any], T]
+) -> dict[int, T]:
+    """Parse with protobuf (the class ``message``) every message no skeleton took,
+    keeping ``take`` of each by its index; one that does not decode is marked
+    :data:`DAMAGED` in ``grouping.which`` (the reader counts them)."""
+    which = grouping.which
+    out: dict[int, T] = {}
+    for i in np.flatnonzero(which == ALONE).tolist():
+        try:
+            decoded = message.FromString(messages[i])
+        except Exception:  # the runtime's DecodeError: a damaged message
+            which[i] = DAMAGED
+            continue
+        out[i] = take(decoded)
+    return out
 
 
 #: rows compared at a time (bounds the temporaries of a long log's matrix)
