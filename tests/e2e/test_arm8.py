@@ -21,7 +21,7 @@ from exo_hil.profiles import drive_profile
 from firmware_sim.models.anthropometry import JOINT_NAMES_8
 
 #: tracking bound of the short sessions below (RMS of the velocity error over the run,
-#: rad/s, the estimator's first transient included); the 20 s run reaches 0.038-0.064
+#: rad/s, the estimator's first transient included); the 20 s run reaches 0.035-0.059
 RMS_BOUND = 0.15
 
 
@@ -97,6 +97,36 @@ def test_the_gain_sweep_spec_has_the_shipped_gains_as_a_point() -> None:
     points = spec.points()
     assert len(points) == 6
     assert sum(all(p.overrides[k] == v for k, v in shipped_gains.items()) for p in points) == 1
+
+
+def test_the_chatter_check_spec_has_the_shipped_options_as_a_case() -> None:
+    """``chatter_check_arm8.toml`` (the table in docs/reproduction.md) runs what arm8
+    ships: one of its cases, built as its sessions are, has every chatter option of
+    the config as shipped, and the options are on."""
+    from exo_hil.sweep.spec import load_spec
+
+    def options(overrides: dict[str, object]) -> tuple[object, ...]:
+        ctl = load_config("arm8", overrides=overrides, environ={}).controller
+        m = ctl.mfacc
+        return (
+            ctl.name,
+            m.velocity_filter_hz,
+            m.velocity_filter_order,
+            m.velocity_filter_scope,
+            m.du_deadband_nm,
+            m.du_deadband_carry,
+        )
+
+    spec = load_spec(Path(str(shipped("configs"))) / "sweeps" / "chatter_check_arm8.toml")
+    assert spec.config == "arm8"
+    ships = options({})
+    assert ships[0] == "mfacc"
+    assert max(ships[1]) > 0.0 and max(ships[4]) > 0.0 and ships[5]  # type: ignore[call-overload]
+    cases = {
+        p.params["options"]: options(dict(p.overrides)) for p in spec.points() if p.repeat == 0
+    }
+    assert [name for name, opts in cases.items() if opts == ships] == ["f60_x075"]
+    assert cases["before"][1] == (0.0,) * 8 and cases["before"][4] == (0.0,) * 8
 
 
 def test_every_trajectory_stays_inside_the_envelope_and_the_drives_window() -> None:
