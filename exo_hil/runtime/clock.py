@@ -19,6 +19,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Protocol
 
+import numpy as np
+
 
 @dataclass
 class TimingStats:
@@ -162,6 +164,26 @@ def _why(err: OSError) -> str:
     return f"failed ({name}: {err.strerror})"
 
 
+def warm_numerics() -> None:
+    """Make the numerical libraries allocate now what they allocate on first use.
+
+    OpenBLAS (numpy's BLAS and LAPACK) maps a 32 MB work buffer on a thread's first
+    level-3 call (a matrix product, a factorisation). Under ``mlockall(MCL_FUTURE)``
+    that mapping is populated at once: the first product after the lock took 11-18 ms
+    on this machine. In a session it came mid-run, in the cycle where the 8-joint
+    config's envelope QP was first solved (``H = G P⁻¹ Gᵀ``): a 17-19 ms cycle, the
+    drives ran on open-loop under the held torques, and the light joints faulted
+    OVER_SPEED. One tiny product of each kind here, in the loop's thread before the
+    lock, maps the buffer so that ``mlockall`` locks it with the rest
+    (``tests/runtime/test_realtime_warmup.py`` watches ``VmLck``)."""
+    a = np.ones((4, 3))
+    spd = np.eye(3) * 2.0
+    _ = a @ a.T  # dgemm, one operand transposed (the QP's G P⁻¹ Gᵀ)
+    _ = a.T @ a
+    _ = np.linalg.cholesky(spd)
+    _ = np.linalg.solve(spd, np.ones(3))
+
+
 def _libc_call(name: str, *args: int) -> None:
     libc = ctypes.CDLL(None, use_errno=True)
     if getattr(libc, name)(*args) != 0:
@@ -182,7 +204,8 @@ def realtime_os(
     ``priority`` (0: none) and one core (``affinity``: the ``master`` on the first
     allowed core, the ``drives`` on the last) for the calling thread (the loop's;
     threads started before, such as a log writer's, keep the normal scheduler and
-    every core), and locked memory (``mlockall``) for the process. Yields what was
+    every core), and locked memory (``mlockall``) for the process, the numerical
+    libraries' lazy buffers mapped first (:func:`warm_numerics`). Yields what was
     applied; each step the OS refuses is one line to ``warn`` (stderr) and the rest
     goes on. The previous policy, affinity and memory state are restored at the end
     (a test process runs many sessions)."""
@@ -208,6 +231,7 @@ def realtime_os(
                     undo.append(lambda: os.sched_setaffinity(0, allowed))
                     applied.append(f"cpu {cpu}")
         if lock_memory:
+            warm_numerics()
             try:
                 _libc_call("mlockall", _MCL_CURRENT | _MCL_FUTURE)
             except OSError as err:
