@@ -24,6 +24,11 @@ class Encoder:
     whose SYNCs stopped for a while: its physics ran on) differences over that time,
     ``v_raw = Δp / (periods·T)``, and filters with ``α = 1 − (1 − α₁)^periods``, the
     same low-pass held for the longer interval; no period elapsed: the velocity holds.
+    With latency, the time differenced over is that of the two delayed samples reported,
+    which the delay line keeps with them: a joint at constant speed reads its speed
+    whatever the gaps between the samples (dividing the delayed Δp by the newest gap
+    instead read a speed ×G on the sample after a gap of G periods, and faulted
+    OVER_SPEED after a stalled master).
     """
 
     __slots__ = (
@@ -54,8 +59,9 @@ class Encoder:
         self._alpha = 1.0 if filter_hz <= 0 else 1.0 - math.exp(-_TWO_PI * filter_hz * period_s)
         self._noise = noise_counts
         self._gauss = (rng or random.Random(0)).gauss
-        # the delay line; None without latency (the sample is reported at once)
-        self._buf: deque[float] | None = (
+        # the delay line of (position, periods since the sample before it); None
+        # without latency (the sample is reported at once)
+        self._buf: deque[tuple[float, int]] | None = (
             deque(maxlen=latency_samples + 1) if latency_samples > 0 else None
         )
         self._prev: float | None = None
@@ -70,8 +76,8 @@ class Encoder:
         p = _floor(x + 0.5) * self._to_rad
         buf = self._buf
         if buf is not None:
-            buf.append(p)
-            p = buf[0]
+            buf.append((p, periods))
+            p, periods = buf[0]  # the sample reported, and the time since the one before it
         prev = self._prev
         self._prev = p
         if prev is None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from exo_hil.can.messages import (
     ControlWord,
@@ -529,6 +531,32 @@ def test_encoder_quantization_latency_filter() -> None:
     assert v == pytest.approx(alpha * 10 * lsb / T)
     _, v2 = f.sample(20 * lsb)
     assert v2 == pytest.approx(v + alpha * (10 * lsb / T - v))
+
+
+@given(
+    latency=st.integers(0, 3),
+    gaps=st.lists(st.integers(1, 40), min_size=2, max_size=30),
+    speed=st.floats(-5.0, 5.0),
+)
+def test_encoder_reads_a_constant_speed_whatever_the_gaps(
+    latency: int, gaps: list[int], speed: float
+) -> None:
+    """A joint at constant speed reads that speed on every sample once the delay line
+    has two samples to difference, however irregular the gaps between the samples (a
+    realtime drive after a stalled master): the delayed positions are differenced over
+    their own time, not the newest gap's (which read ×G after a gap of G periods)."""
+    cpr = 1 << 24
+    lsb = 2 * math.pi / cpr
+    enc = Encoder(cpr, T, latency_samples=latency)
+    t, qs = 0.0, []
+    for k, gap in enumerate(gaps):
+        t += gap * T
+        qs.append(0.1 + speed * t)
+        p, v = enc.sample(qs[-1], periods=gap)
+        if k >= latency:  # the delayed sample is a real one
+            assert abs(p - qs[k - latency]) <= lsb
+        if k >= latency + 1:  # two delayed samples: their own gap
+            assert abs(v - speed) <= 2 * lsb / (gaps[k - latency] * T) + 1e-9
 
 
 def test_encoder_noise_is_seeded() -> None:
