@@ -166,14 +166,9 @@ class Session(BringUp, Shutdown):
         counters = [s.command_counter if s else 0 for s in statuses]
         rec.drives(t_ns, self.cycle, counters, self.master.counters.rejected_total)
         if self.phase == "run":
-            lg = self.log
-            lg.t_s.append(t_s)
-            lg.q.append(obs.q_rad)
-            lg.dq.append(obs.dq_rad_s)
-            lg.q_ref.append(obs.q_ref_rad)
-            lg.dq_ref.append(obs.dq_ref_rad_s)
-            lg.u_cmd.append(u)
-            lg.u_applied.append(applied)
+            self.log.append(
+                t_s, obs.q_rad, obs.dq_rad_s, obs.q_ref_rad, obs.dq_ref_rad_s, u, applied
+            )
 
     def _psi_keys(self, info: dict[str, Any]) -> tuple[str, ...]:
         """The entries of ``info`` that are full ψ̂ matrices (``psi*``, n² floats),
@@ -266,6 +261,7 @@ class Session(BringUp, Shutdown):
         # it lands inside a 1 ms cycle. Before any drive is enabled: a collection
         # takes longer than a realtime drive's command watchdog.
         therapy = self._therapy()
+        self.log.reserve(therapy[1])  # the run's rows, allocated before any drive is enabled
         # a process that froze its own long-lived state (freeze_long_lived: a sweep's
         # session server) keeps it frozen: the collection then walks only what this
         # session made, and this session's objects stay collectable after it

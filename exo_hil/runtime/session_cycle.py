@@ -96,7 +96,7 @@ class SessionCycle:
         self.cycle = 0
         self.phase = "startup"
         self.result = SessionResult(joints=list(cfg.robot.joints))
-        self.log = CycleLog()
+        self.log = CycleLog(self.n)
         self._u_prev = np.zeros(self.n)
         self.limits = config_limits(cfg)
         self._u_min = np.array(self.limits.u_min)

@@ -58,17 +58,94 @@ class Recorder(Protocol):
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None: ...
 
 
-@dataclass
 class CycleLog:
-    """What the session keeps of every ``run`` cycle for the summary."""
+    """What the session keeps of every ``run`` cycle for the summary: one row a cycle
+    of arrays allocated before the loop (:meth:`reserve`, for the run's cycles).
 
-    t_s: list[float] = field(default_factory=list)
-    q: list[FloatArray] = field(default_factory=list)
-    dq: list[FloatArray] = field(default_factory=list)
-    q_ref: list[FloatArray] = field(default_factory=list)
-    dq_ref: list[FloatArray] = field(default_factory=list)
-    u_cmd: list[FloatArray] = field(default_factory=list)
-    u_applied: list[FloatArray] = field(default_factory=list)
+    A realtime loop allocates nothing here: kept as a list of each cycle's arrays, the
+    rows made the allocator map a new megabyte every ~1 500 cycles of 8 joints, which
+    ``mlockall(MCL_FUTURE)`` populates at once (1.3-1.6 ms, an overrun each time).
+    The columns are views of the rows written so far (``len(log)`` of them).
+    """
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._count = 0
+        self._t = np.zeros(0)
+        self._rows = np.zeros((6, 0, n))
+        self._q, self._dq, self._q_ref, self._dq_ref, self._u_cmd, self._u_applied = self._rows
+
+    def __len__(self) -> int:
+        return self._count
+
+    def reserve(self, cycles: int) -> None:
+        """Room for ``cycles`` rows in all (the rows written so far kept)."""
+        if cycles <= len(self._t):
+            return
+        k = self._count
+        t = np.zeros(cycles)
+        rows = np.zeros((6, cycles, self.n))
+        t[:k] = self._t[:k]
+        rows[:, :k] = self._rows[:, :k]
+        self._t, self._rows = t, rows
+        self._q, self._dq, self._q_ref, self._dq_ref, self._u_cmd, self._u_applied = rows
+
+    def append(
+        self,
+        t_s: float,
+        q: FloatArray,
+        dq: FloatArray,
+        q_ref: FloatArray,
+        dq_ref: FloatArray,
+        u_cmd: FloatArray,
+        u_applied: FloatArray,
+    ) -> None:
+        """The row of one cycle (beyond the reserve, the arrays grow: twice the size)."""
+        k = self._count
+        if k == len(self._t):
+            self.reserve(max(2 * k, 1024))
+        self._t[k] = t_s
+        self._q[k] = q
+        self._dq[k] = dq
+        self._q_ref[k] = q_ref
+        self._dq_ref[k] = dq_ref
+        self._u_cmd[k] = u_cmd
+        self._u_applied[k] = u_applied
+        self._count = k + 1
+
+    @property
+    def t_s(self) -> FloatArray:
+        """The cycles' times (s), shape (cycles,)."""
+        return self._t[: self._count]
+
+    def _column(self, i: int) -> FloatArray:
+        out: FloatArray = self._rows[i, : self._count]
+        return out
+
+    @property
+    def q(self) -> FloatArray:
+        """Measured positions (rad), shape (cycles, n); likewise the others."""
+        return self._column(0)
+
+    @property
+    def dq(self) -> FloatArray:
+        return self._column(1)
+
+    @property
+    def q_ref(self) -> FloatArray:
+        return self._column(2)
+
+    @property
+    def dq_ref(self) -> FloatArray:
+        return self._column(3)
+
+    @property
+    def u_cmd(self) -> FloatArray:
+        return self._column(4)
+
+    @property
+    def u_applied(self) -> FloatArray:
+        return self._column(5)
 
 
 @dataclass

@@ -139,18 +139,18 @@ class Shutdown(SessionCycle):
         res.foreign_frames = self.watch.foreign_frames if self.watch is not None else 0
         res.u_limit = list(self.limits.u_bound)
         res.du_limit = list(self.limits.du_bound)
-        if lg.t_s:
-            dq, dq_ref = np.array(lg.dq), np.array(lg.dq_ref)
-            q, q_ref = np.array(lg.q), np.array(lg.q_ref)
+        if len(lg):
+            dq, dq_ref = lg.dq, lg.dq_ref
+            q, q_ref = lg.q, lg.q_ref
             res.rms_velocity_error = rms_error(dq_ref, dq)
             res.rms_position_error = rms_error(q_ref, q)
-            u = np.array(lg.u_cmd)
+            u = lg.u_cmd
             res.max_abs_u = np.max(np.abs(u), axis=0).tolist()
             du = np.diff(u, axis=0) if len(u) > 1 else np.zeros((1, self.n))
             res.max_abs_du = np.max(np.abs(du), axis=0).tolist()
             ch = chatter(u, res.du_limit)
             res.du_at_limit_share, res.du_sign_flip_share = ch.at_rate_limit, ch.sign_flips
-            applied = np.array(lg.u_applied)
+            applied = lg.u_applied
             res.clamps_observed = (
                 np.sum(np.abs(applied[1:] - u[:-1]) > 1.5e-3, axis=0).tolist()
                 if len(u) > 1

@@ -45,8 +45,8 @@ def run_point(job: dict[str, Any]) -> dict[str, Any]:
     grabbed: dict[str, np.ndarray[Any, Any]] = {}
 
     def grab(session: Session) -> None:
-        if session.log.u_cmd:
-            grabbed["u_cmd"] = np.array(session.log.u_cmd)
+        if len(session.log):
+            grabbed["u_cmd"] = session.log.u_cmd.copy()
 
     start = time.perf_counter()
     cpu = time.process_time()
