@@ -296,6 +296,45 @@ def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapse
         assert abs(after - true) < 0.2 * abs(true)
 
 
+@pytest.mark.parametrize("latency", [1, 2])
+def test_no_speed_spike_after_a_sync_loss_with_encoder_latency(codec: Codec, latency: int) -> None:
+    # The same stall with an encoder that reports `latency` samples late (arm8 ships 1):
+    # on none of the SYNCs after it may the velocity jump (the delayed positions were
+    # differenced over the newest gap: 4x on the sample after the stall, which made the
+    # light joints of arm8 fault OVER_SPEED after a stalled realtime master).
+    cfg = make_config(
+        **{"drives.velocity_filter_hz": 0.0, "drives.encoder_latency_samples": latency}
+    )
+    with _rig(codec, f"fw-stall-lat{latency}", cfg=cfg) as (master, exo, fake, _):
+        master.command(CW.READY)
+        master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+        exo.poll(0.0)
+        t = 100.0005
+
+        def cycle(dt: float) -> float:
+            nonlocal t
+            t += dt
+            fake.t = t
+            master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+            master.sync()
+            exo.poll(0.0)
+            sts = [m for m in master.collect() if isinstance(m, DriveStatus)]
+            assert not any(s.faults for s in sts)
+            return next(s.velocity_rad_s for s in sts if s.node == 1)
+
+        for _ in range(300):
+            cycle(0.001)
+        before = cycle(0.001)
+        for _ in range(4):
+            t += 0.001
+            fake.t = t
+            exo.poll(0.0)
+        after = [cycle(0.0005)] + [cycle(0.001) for _ in range(latency + 2)]
+        assert abs(before) > 0.05
+        for v in after:
+            assert abs(v - before) < 0.25 * abs(before), (before, after)
+
+
 def test_a_flood_of_frames_does_not_hold_the_realtime_physics(codec: Codec) -> None:
     """A babbling node: while the drives work through a burst of foreign frames, their
     periods (and with them the command watchdog) still run on the wall clock."""
