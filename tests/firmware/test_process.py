@@ -254,16 +254,20 @@ def test_realtime_physics_is_phase_locked_to_sync(codec: Codec) -> None:
     assert drive("realtime") == drive("lockstep")
 
 
-def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapsed(
-    codec: Codec,
-) -> None:
-    # A master that stalls for a few periods: the physics runs on alone, and the next
-    # SYNC's velocity is Δp over those periods -- not Δp / T, several times too fast,
-    # which fed the adaptive controller a spike it took for a change of plant.
-    cfg = make_config(**{"drives.velocity_filter_hz": 0.0})
-    with _rig(codec, "fw-stall", cfg=cfg) as (master, exo, fake, _):
+_STEADY = (1.0, 1.0, 1.0, 0.2, 0.2)  # N·m: the arm accelerates under it
+
+
+def _sync_loss(
+    codec: Codec, channel: str, cfg: Config, after: int
+) -> tuple[float, list[float], int, float]:
+    """300 cycles under a steady torque, then a master silent for 4.5 T (the physics
+    runs on alone), then ``after`` SYNCs (the first 0.5 T after the silence). Returns
+    drive 1's reported velocity before the silence and at each SYNC after it, the
+    periods the physics ran from the last SYNC before to the first after, and the
+    true velocity then. Every status must be fault-free."""
+    with _rig(codec, channel, cfg=cfg) as (master, exo, fake, _):
         master.command(CW.READY)
-        master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+        master.command(CW.ENABLE, _STEADY)
         exo.poll(0.0)
         t = 100.0005
 
@@ -271,13 +275,14 @@ def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapse
             nonlocal t
             t += dt
             fake.t = t
-            master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
+            master.command(CW.ENABLE, _STEADY)
             master.sync()
             exo.poll(0.0)
             sts = [m for m in master.collect() if isinstance(m, DriveStatus)]
+            assert not any(s.faults for s in sts)
             return next(s.velocity_rad_s for s in sts if s.node == 1)
 
-        for _ in range(300):  # the arm accelerates under a steady torque
+        for _ in range(300):
             cycle(0.001)
         before = cycle(0.001)
         ticks = exo.ticks
@@ -285,15 +290,25 @@ def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapse
             t += 0.001
             fake.t = t
             exo.poll(0.0)
-        after = cycle(0.0005)  # 4.5 T late: 3 periods ran alone before this SYNC
-        # alone from 2 T after the last SYNC (at 2, 3, 4 T), and the one this SYNC
-        # starts: 4, as many as the master's clock counts (a cycle 3.5 T late skips
-        # 3 slots)
-        assert exo.ticks - ticks == 4
-        true = exo.dq[0]
-        assert abs(before) > 0.05
-        assert abs(after - before) < 0.2 * abs(before)  # no 4x spike
-        assert abs(after - true) < 0.2 * abs(true)
+        first = cycle(0.0005)  # 4.5 T late: 3 periods ran alone before this SYNC
+        ran, true = exo.ticks - ticks, exo.dq[0]
+        return before, [first] + [cycle(0.001) for _ in range(after - 1)], ran, true
+
+
+def test_velocity_after_a_realtime_sync_loss_is_differenced_over_the_time_elapsed(
+    codec: Codec,
+) -> None:
+    # A master that stalls for a few periods: the physics runs on alone, and the next
+    # SYNC's velocity is Δp over those periods -- not Δp / T, several times too fast,
+    # which fed the adaptive controller a spike it took for a change of plant.
+    cfg = make_config(**{"drives.velocity_filter_hz": 0.0})
+    before, (after,), ran, true = _sync_loss(codec, "fw-stall", cfg, 1)
+    # alone from 2 T after the last SYNC (at 2, 3, 4 T), and the one this SYNC starts:
+    # 4, as many as the master's clock counts (a cycle 3.5 T late skips 3 slots)
+    assert ran == 4
+    assert abs(before) > 0.05
+    assert abs(after - before) < 0.2 * abs(before)  # no 4x spike
+    assert abs(after - true) < 0.2 * abs(true)
 
 
 @pytest.mark.parametrize("latency", [1, 2])
@@ -305,34 +320,10 @@ def test_no_speed_spike_after_a_sync_loss_with_encoder_latency(codec: Codec, lat
     cfg = make_config(
         **{"drives.velocity_filter_hz": 0.0, "drives.encoder_latency_samples": latency}
     )
-    with _rig(codec, f"fw-stall-lat{latency}", cfg=cfg) as (master, exo, fake, _):
-        master.command(CW.READY)
-        master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
-        exo.poll(0.0)
-        t = 100.0005
-
-        def cycle(dt: float) -> float:
-            nonlocal t
-            t += dt
-            fake.t = t
-            master.command(CW.ENABLE, (1.0, 1.0, 1.0, 0.2, 0.2))
-            master.sync()
-            exo.poll(0.0)
-            sts = [m for m in master.collect() if isinstance(m, DriveStatus)]
-            assert not any(s.faults for s in sts)
-            return next(s.velocity_rad_s for s in sts if s.node == 1)
-
-        for _ in range(300):
-            cycle(0.001)
-        before = cycle(0.001)
-        for _ in range(4):
-            t += 0.001
-            fake.t = t
-            exo.poll(0.0)
-        after = [cycle(0.0005)] + [cycle(0.001) for _ in range(latency + 2)]
-        assert abs(before) > 0.05
-        for v in after:
-            assert abs(v - before) < 0.25 * abs(before), (before, after)
+    before, after, _, _ = _sync_loss(codec, f"fw-stall-lat{latency}", cfg, latency + 3)
+    assert abs(before) > 0.05
+    for v in after:
+        assert abs(v - before) < 0.25 * abs(before), (before, after)
 
 
 def test_a_flood_of_frames_does_not_hold_the_realtime_physics(codec: Codec) -> None:
