@@ -261,7 +261,6 @@ class Session(BringUp, Shutdown):
         # it lands inside a 1 ms cycle. Before any drive is enabled: a collection
         # takes longer than a realtime drive's command watchdog.
         therapy = self._therapy()
-        self.log.reserve(therapy[1])  # the run's rows, allocated before any drive is enabled
         # a process that froze its own long-lived state (freeze_long_lived: a sweep's
         # session server) keeps it frozen: the collection then walks only what this
         # session made, and this session's objects stay collectable after it
@@ -270,8 +269,11 @@ class Session(BringUp, Shutdown):
         if mine:
             gc.freeze()
         start = time.perf_counter()
-        self.clock.start()
         try:
+            # the run's rows, before the clock starts and any drive is enabled (locked
+            # memory is populated as it is allocated); a failure here is a clean stop
+            self.log.reserve(therapy[1])
+            self.clock.start()
             self._startup()
             self._move_to_start()
             # the trajectory's first cycle starts now: the cycle count goes on from the

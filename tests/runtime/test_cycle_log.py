@@ -74,3 +74,22 @@ def test_a_session_reserves_its_run_once_before_the_loop(
     assert result.exit_code == 0, result.reason
     assert calls == [(300, 0)]  # before the first row, for the 300 run cycles
     assert result.run_cycles == 300 and kept[0].shape == (300, 5)
+
+
+def test_a_run_too_long_for_memory_ends_cleanly_before_any_drive_is_enabled(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The reserve is the first step of the session: a MemoryError there is a clean
+    stop with a one-line reason, the drives never enabled."""
+
+    def refuse(self: CycleLog, cycles: int) -> None:
+        raise MemoryError(f"cannot allocate {cycles} rows")
+
+    monkeypatch.setattr(CycleLog, "reserve", refuse)
+    cfg = load_config(None, overrides={"timing.duration_s": 0.3}, environ={})
+    result = run_session(cfg, RunOptions(log_path=tmp_path / "s.mcap", sim="inprocess"))
+    assert result.exit_code != 0
+    assert "startup phase" in result.reason and "MemoryError" in result.reason
+    assert "\n" not in result.reason
+    assert result.run_cycles == 0
+    assert not any("ENABLED" in e for e in result.events), result.events
