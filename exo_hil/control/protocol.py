@@ -48,7 +48,14 @@ class Observation:
 
 @runtime_checkable
 class Controller(Protocol):
-    """A joint-torque controller the runtime can swap by name."""
+    """A joint-torque controller the runtime can swap by name.
+
+    ``update()`` runs once per control period, in realtime sessions under locked memory
+    (``mlockall``), where any new mapping is populated at once and stalls its cycle:
+    allocate buffers (and make a solver's first set-up) when the controller is built,
+    not on a rare path of ``update()``. The runtime maps numpy's BLAS buffer before the
+    loop (:func:`exo_hil.runtime.clock.warm_numerics`).
+    """
 
     n: int
 
