@@ -22,7 +22,11 @@ Rows:
   (``asmc``) and the 8-joint CAN FD config (``arm8``), every ``timing`` help of the OS
   on; with ``--realtime-variants`` also, against it, the plain loop (no spin, no
   SCHED_FIFO, no mlockall, no affinity) and the plain loop plus each one of them.
-  Targets: cycle-start jitter p99 ≤ 200 µs, overruns ≤ 0.1 %.
+  Targets: cycle-start jitter p99 ≤ 200 µs, overruns ≤ 0.1 %. Under each row, its
+  log's three longest cycles and the controller's step in each: a long cycle whose
+  step is short was lost outside the control law (the host, the bus, the drives),
+  one whose step is most of it in the law (an 8-joint session's first envelope QP
+  once took 17-19 ms of a 19 ms cycle: the first matrix product under ``mlockall``).
 - ``floor``: the machine's own realtime floor, before and after the realtime
   sessions: a trivial 1 kHz loop with 120 µs of work on the realtime clock's
   sleep-then-spin schedule, plain and with SCHED_FIFO and one core. Realtime figures
@@ -462,6 +466,36 @@ def realtime_row(name: str, res: SessionResult, wall: float) -> str:
     )
 
 
+def longest_cycles(log_path: Path, count: int = 3) -> str:
+    """The ``count`` longest cycles of a session log (``/timing``) with the controller's
+    step in each (``/controller``'s solve time, same cycle), longest first."""
+    from exo_hil.log import controller as controller_channel
+    from exo_hil.log import timing as timing_channel
+    from exo_hil.log.file import read_log
+
+    log = read_log(log_path, topics=("/timing", "/controller"))
+    ts = timing_channel.read(log)
+    if not len(ts.cycle):
+        return "no /timing messages"
+    order = sorted(range(len(ts.cycle)), key=lambda i: -float(ts.cycle_time_s[i]))[:count]
+    wanted = {int(ts.cycle[i]) for i in order}
+    steps: dict[int, float] = {}
+    for t_ns, data in log.raw("/controller"):
+        rec = controller_channel.record(t_ns, data)
+        if rec.cycle in wanted:
+            steps[rec.cycle] = rec.solve_time_s
+    t0 = int(ts.t_ns[0])
+    parts = []
+    for i in order:
+        k = int(ts.cycle[i])
+        step = f"{steps[k] * 1e3:.2f} ms" if k in steps else "none logged"
+        parts.append(
+            f"{ts.cycle_time_s[i] * 1e3:.1f} ms at {(int(ts.t_ns[i]) - t0) / 1e9:.2f} s "
+            f"({ts.phase[i]}; controller step {step})"
+        )
+    return "longest cycles: " + ", ".join(parts)
+
+
 def _names(
     parser: argparse.ArgumentParser, text: str, known: dict[str, Any], what: str
 ) -> list[str]:
@@ -646,9 +680,11 @@ def main() -> int:
                 )
                 label = session if name == "default" else f"{session} {name}"
                 t0, ticks = time.perf_counter(), host_ticks()
-                res = _session(rt_cfg, RunOptions(log_path=tmp / f"realtime-{session}-{name}.mcap"))
+                rt_log = tmp / f"realtime-{session}-{name}.mcap"
+                res = _session(rt_cfg, RunOptions(log_path=rt_log))
                 row = realtime_row(label, res, time.perf_counter() - t0)
                 print(f"{row}; {steal_since(ticks)}", flush=True)
+                print(f"  {longest_cycles(rt_log)}", flush=True)
         print(f"floor after, plain:          {floor_loop(floor_s)}", flush=True)
         print(f"floor after, FIFO one core:  {floor_loop(floor_s, realtime=True)}", flush=True)
         print(

@@ -1,0 +1,41 @@
+"""tools/bench_run.py's attribution of a realtime session's longest cycles: the three
+longest cycles of the log's ``/timing`` channel, each with the controller's step of
+the same cycle from ``/controller`` (a long cycle with a short step was lost outside
+the control law)."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+from exo_hil.log import controller as controller_channel
+from exo_hil.log import timing as timing_channel
+from exo_hil.log.file import read_log
+from exo_hil.runtime.session import SessionResult
+
+BENCH = Path(__file__).resolve().parents[2] / "tools" / "bench_run.py"
+
+
+def test_the_longest_cycles_carry_the_controller_step_of_their_cycle(
+    default_log: tuple[Path, SessionResult],
+) -> None:
+    spec = importlib.util.spec_from_file_location("bench_run", BENCH)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    path, _ = default_log
+    line = module.longest_cycles(path)
+    found = re.findall(r"([\d.]+) ms at [\d.]+ s \((\w+); controller step ([\d.]+) ms\)", line)
+    assert line.startswith("longest cycles: ") and len(found) == 3, line
+    log = read_log(path)
+    ts = timing_channel.read(log)
+    top = sorted((float(c) for c in ts.cycle_time_s), reverse=True)[:3]
+    assert [float(ms) for ms, _, _ in found] == [round(c * 1e3, 1) for c in top]
+    steps = {}
+    for t_ns, data in log.raw("/controller"):
+        rec = controller_channel.record(t_ns, data)
+        steps[rec.cycle] = rec.solve_time_s
+    by_time = {float(c): int(k) for c, k in zip(ts.cycle_time_s, ts.cycle, strict=True)}
+    for (_, _, step), c in zip(found, top, strict=True):
+        assert float(step) == round(steps[by_time[c]] * 1e3, 2)
