@@ -1,7 +1,9 @@
-"""Fixtures of the session-log tests: one real session log, and writers to kill."""
+"""Fixtures of the session-log tests: one real session log, writers to kill, and the
+benchmark scripts of ``tools/`` as modules."""
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 import textwrap
@@ -15,6 +17,16 @@ from exo_hil.config import load_config
 from exo_hil.log.schema import message_class
 from exo_hil.runtime.runner import RunOptions, run_session
 from exo_hil.runtime.session import SessionResult
+
+
+def load_tool(name: str) -> ModuleType:
+    """``tools/<name>.py`` imported as a module (the scripts are not a package)."""
+    path = Path(__file__).resolve().parents[2] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture(scope="session")

@@ -3,23 +3,19 @@ its reference there (the script asserts it) and every row is printed."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
 from exo_hil.runtime.session import SessionResult
 
-BENCH = Path(__file__).resolve().parents[2] / "tools" / "bench_analysis.py"
+from .conftest import load_tool
 
 
 def test_bench_analysis_prints_every_reader_against_its_reference(
     default_log: tuple[Path, SessionResult], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    spec = importlib.util.spec_from_file_location("bench_analysis", BENCH)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_tool("bench_analysis")
     path, _ = default_log
     assert module.main([str(path), "--repeat", "1"]) == 0
     out = capsys.readouterr().out

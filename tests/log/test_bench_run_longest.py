@@ -5,7 +5,6 @@ the control law)."""
 
 from __future__ import annotations
 
-import importlib.util
 import re
 from pathlib import Path
 
@@ -14,16 +13,13 @@ from exo_hil.log import timing as timing_channel
 from exo_hil.log.file import read_log
 from exo_hil.runtime.session import SessionResult
 
-BENCH = Path(__file__).resolve().parents[2] / "tools" / "bench_run.py"
+from .conftest import load_tool
 
 
 def test_the_longest_cycles_carry_the_controller_step_of_their_cycle(
     default_log: tuple[Path, SessionResult],
 ) -> None:
-    spec = importlib.util.spec_from_file_location("bench_run", BENCH)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_tool("bench_run")
     path, _ = default_log
     line = module.longest_cycles(path)
     found = re.findall(r"([\d.]+) ms at [\d.]+ s \((\w+); controller step ([\d.]+) ms\)", line)
