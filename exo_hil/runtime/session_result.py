@@ -58,6 +58,19 @@ class Recorder(Protocol):
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None: ...
 
 
+class _Column:
+    """A column of :class:`CycleLog`: its rows written so far, shape (cycles, n)."""
+
+    def __init__(self, index: int, doc: str) -> None:
+        self.index = index
+        self.__doc__ = doc
+
+    def __get__(self, log: CycleLog | None, owner: type | None = None) -> FloatArray:
+        assert log is not None, "a CycleLog column is read on a log"
+        out: FloatArray = log._rows[self.index, : len(log)]
+        return out
+
+
 class CycleLog:
     """What the session keeps of every ``run`` cycle for the summary: one row a cycle
     of arrays allocated before the loop (:meth:`reserve`, for the run's cycles).
@@ -68,12 +81,22 @@ class CycleLog:
     The columns are views of the rows written so far (``len(log)`` of them).
     """
 
+    q = _Column(0, "Measured positions (rad).")
+    dq = _Column(1, "Measured velocities (rad/s).")
+    q_ref = _Column(2, "Reference positions (rad).")
+    dq_ref = _Column(3, "Reference velocities (rad/s).")
+    u_cmd = _Column(4, "Commanded torques (N·m).")
+    u_applied = _Column(5, "Torques the drives reported as applied (N·m).")
+
     def __init__(self, n: int) -> None:
         self.n = n
         self._count = 0
-        self._t = np.zeros(0)
-        self._rows = np.zeros((6, 0, n))
-        self._q, self._dq, self._q_ref, self._dq_ref, self._u_cmd, self._u_applied = self._rows
+        self._store(np.zeros(0), np.zeros((6, 0, n)))
+
+    def _store(self, t: FloatArray, rows: FloatArray) -> None:
+        self._t, self._rows = t, rows
+        # one view per column, for append's row writes
+        self._q, self._dq, self._q_ref, self._dq_ref, self._u_cmd, self._u_applied = rows
 
     def __len__(self) -> int:
         return self._count
@@ -87,8 +110,7 @@ class CycleLog:
         rows = np.zeros((6, cycles, self.n))
         t[:k] = self._t[:k]
         rows[:, :k] = self._rows[:, :k]
-        self._t, self._rows = t, rows
-        self._q, self._dq, self._q_ref, self._dq_ref, self._u_cmd, self._u_applied = rows
+        self._store(t, rows)
 
     def append(
         self,
@@ -117,35 +139,6 @@ class CycleLog:
     def t_s(self) -> FloatArray:
         """The cycles' times (s), shape (cycles,)."""
         return self._t[: self._count]
-
-    def _column(self, i: int) -> FloatArray:
-        out: FloatArray = self._rows[i, : self._count]
-        return out
-
-    @property
-    def q(self) -> FloatArray:
-        """Measured positions (rad), shape (cycles, n); likewise the others."""
-        return self._column(0)
-
-    @property
-    def dq(self) -> FloatArray:
-        return self._column(1)
-
-    @property
-    def q_ref(self) -> FloatArray:
-        return self._column(2)
-
-    @property
-    def dq_ref(self) -> FloatArray:
-        return self._column(3)
-
-    @property
-    def u_cmd(self) -> FloatArray:
-        return self._column(4)
-
-    @property
-    def u_applied(self) -> FloatArray:
-        return self._column(5)
 
 
 @dataclass
