@@ -9,7 +9,8 @@ Modules, in the order a frame meets them (bus -> firmware -> plant -> status):
 :mod:`~firmware_sim.exoskeleton` (``VirtualExoskeleton``: the cycle -- SYNC, physics,
 clocks -- of drives + plant + patient on a bus), :mod:`~firmware_sim.drive` (the
 drives: the scalar firmware :mod:`~firmware_sim.reference`, with
-:mod:`~firmware_sim.limits` and :mod:`~firmware_sim.settings`),
+:mod:`~firmware_sim.limits` and :mod:`~firmware_sim.settings`, and the n drives as one
+compiled bank, :mod:`~firmware_sim.bank`),
 :mod:`~firmware_sim.encoder`, :mod:`~firmware_sim.plant` (PyBullet),
 :mod:`~firmware_sim.patient`, :mod:`~firmware_sim.defects` (defect injection),
 :mod:`~firmware_sim.models.anthropometry` (the URDF generator).

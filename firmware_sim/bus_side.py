@@ -50,7 +50,7 @@ from exo_hil.can.messages import (
 from exo_hil.can.secoc import Verifier
 from exo_hil.errors import FirmwareError, FrameError
 from firmware_sim.defects import Defect
-from firmware_sim.drive import Drive, StatusWindow
+from firmware_sim.drive import ReferenceDrive, StatusWindow
 
 _log = logging.getLogger(__name__)
 _TRACE = 5  # below DEBUG: per-frame logging costs nothing when off
@@ -107,7 +107,7 @@ class BusSide:
     """
 
     codec: Codec
-    drives: tuple[Drive, ...]
+    drives: tuple[ReferenceDrive, ...]
     defects: Defect
     _t: float
     _tx: list[Message]
@@ -136,7 +136,7 @@ class BusSide:
         self._is_fd = codec.is_fd
         # Which drives a rejected frame counts against.
         everyone = self.drives
-        self._addressees: dict[int, tuple[Drive, ...]] = {
+        self._addressees: dict[int, tuple[ReferenceDrive, ...]] = {
             codec.frame_id(Sync): everyone,
             codec.frame_id(EStop): everyone,
         }

@@ -67,6 +67,27 @@ class Encoder:
         self._prev: float | None = None
         self._v = 0.0
 
+    @property
+    def counts_per_rad(self) -> float:
+        """``cpr / 2π``."""
+        return self._scale
+
+    @property
+    def rad_per_count(self) -> float:
+        """``2π / cpr``."""
+        return self._to_rad
+
+    @property
+    def alpha(self) -> float:
+        """The velocity low-pass's gain per period (1: the raw difference)."""
+        return self._alpha
+
+    @property
+    def ideal(self) -> bool:
+        """No noise and no latency: its state is the previous position and velocity
+        alone, what :class:`~firmware_sim.bank.DriveBank`'s kernel steps itself."""
+        return self._noise <= 0.0 and self._buf is None
+
     def sample(self, q_rad: float, periods: int = 1) -> tuple[float, float]:
         """Feed the true position ``periods`` periods after the previous sample; return
         (position_rad, velocity_rad_s)."""

@@ -39,9 +39,10 @@ from exo_hil.can.batch import RecvBatch, SendBatch, batch_io
 from exo_hil.can.codec import Codec
 from exo_hil.can.messages import DriveState, Message
 from exo_hil.errors import FirmwareError
+from firmware_sim.bank import make_bank
 from firmware_sim.bus_side import REJECT_REASONS, BusSide, reject_reason, status_window
 from firmware_sim.defects import parse_defects
-from firmware_sim.drive import Drive, DriveCounters, DriveSettings
+from firmware_sim.drive import DriveCounters, DriveSettings, ReferenceDrive
 from firmware_sim.patient import Patient
 from firmware_sim.plant import DriveTrain, Plant
 from firmware_sim.spec import ExoskeletonSpec
@@ -106,6 +107,11 @@ class VirtualExoskeleton(BusSide):
         starts frames are checked by the E2E counter alone.
     nonce_source
         Random bytes for the drives' session challenges (tests may pin it).
+    compiled_drives
+        Step the drives as the compiled :class:`~firmware_sim.bank.DriveBank` (True)
+        or as scalar reference drives (False; the same frames, bit for bit). None:
+        the bank in realtime, the scalar drives in lockstep
+        (:func:`~firmware_sim.bank.make_bank` says why).
     """
 
     def __init__(
@@ -121,6 +127,7 @@ class VirtualExoskeleton(BusSide):
         time_source: Callable[[], float] = time.monotonic,
         key: bytes | None = None,
         nonce_source: Callable[[int], bytes] | None = None,
+        compiled_drives: bool | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise FirmwareError(f"clock: expected one of {', '.join(CLOCKS)}, got {clock!r}")
@@ -146,18 +153,19 @@ class VirtualExoskeleton(BusSide):
         range_check = dp.range_check == "on" or (
             dp.range_check == "auto" and spec.plant.model == "realistic"
         )
-        self.drives: tuple[Drive, ...] = tuple(
-            Drive(
-                node,
-                DriveSettings.from_params(dp, i, range_check=range_check),
-                period_s=self.period_s,
-                counter_modulus=codec.counter_modulus,
-                defects=int(self.defects),
-                seed=seed * 1000 + i + 1,
-                window=status_window(codec, node),
-            )
-            for i, node in enumerate(spec.node_ids)
+        nodes = spec.node_ids
+        #: the drives, stepped as one (the compiled bank in realtime: see make_bank)
+        self.bank = make_bank(
+            self._realtime if compiled_drives is None else compiled_drives,
+            nodes,
+            [DriveSettings.from_params(dp, i, range_check=range_check) for i in range(n)],
+            period_s=self.period_s,
+            counter_modulus=codec.counter_modulus,
+            defects=int(self.defects),
+            seeds=[seed * 1000 + i + 1 for i in range(n)],
+            windows=[status_window(codec, node) for node in nodes],
         )
+        self.drives: tuple[ReferenceDrive, ...] = self.bank.drives
         self._listen(codec, key, nonce_source)
         self.receipt = dp.apply_at == "receipt"
         # the drives recompute their torque at the end of an interval unless a latch
@@ -285,30 +293,23 @@ class VirtualExoskeleton(BusSide):
         # physics periods since the previous sample: 1 but after a realtime sync loss
         periods = self.ticks - self._ticks_sampled
         self._ticks_sampled = self.ticks
-        for d, q in zip(self.drives, self.plant.q, strict=True):
-            st = d.on_sync(q, now, periods)
-            if d.outbox:
-                tx += d.outbox
-                d.outbox.clear()
-            tx.append(st)
+        tx += self.bank.on_sync(self.plant.q, now, periods)
 
     def _advance(self) -> None:
         """Run the physics for one more period under the torques in effect."""
         plant = self.plant
         dq = plant.dq
-        drives = self.drives
-        torques = [d.commit(v) for d, v in zip(drives, dq, strict=True)]
+        bank = self.bank
+        torques = bank.commit(dq)
         if self._gear_losses:
-            loss = self.train.gear_losses([d.applied_torque_nm for d in drives], dq)
+            loss = self.train.gear_losses(bank.applied_torques(), dq)
             torques = [a - b for a, b in zip(torques, loss, strict=True)]
         if self._patient_on:
             t_start = self.ticks * self.period_s
             extra = self.patient.torques(t_start, plant.q, dq)
             torques = [a + b for a, b in zip(torques, extra, strict=True)]
         plant.step(torques)
-        recompute = self._recompute
-        for d in drives:
-            d.end_interval(recompute)
+        bank.end_interval(self._recompute)
         self.ticks += 1
 
     # -- cooperative API ----------------------------------------------------------------

@@ -5,8 +5,9 @@ ReferenceDrive`, and the bus side that feeds it) decides with these: one amplitu
 clamp, one test per fault cause, one status-window map. The array twins (``*_array``)
 take the same arguments as arrays, for drives stepped as one bank, and are held bit
 for bit equal to the scalar ones by ``tests/firmware/test_limits.py``. (A numpy bank
-built on them, branch ``bank``, is not merged: at 5–8 drives it cost 2–2.6× the
-scalar drives, numpy's fixed cost per call; see ``docs/performance.md``.)
+built on them cost 2–2.6× the scalar drives at 5–8 drives, numpy's fixed cost per
+call; the bank of :mod:`firmware_sim.bank` is a compiled loop over the same
+decisions, held to the reference by ``tests/firmware/test_bank.py``.)
 """
 
 from __future__ import annotations

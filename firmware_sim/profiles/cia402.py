@@ -60,7 +60,7 @@ from exo_hil.profiles.cia402_od import (
     load_od,
 )
 from firmware_sim.defects import Defect
-from firmware_sim.drive import Drive, StatusWindow
+from firmware_sim.drive import ReferenceDrive, StatusWindow
 from firmware_sim.exoskeleton import VirtualExoskeleton
 from firmware_sim.spec import ExoskeletonSpec
 
@@ -301,7 +301,7 @@ class Cia402Exoskeleton(VirtualExoskeleton):
                 d._fault(FaultBits.WATCHDOG, now)
         self._collect()
 
-    def _abort_connection(self, d: Drive) -> None:
+    def _abort_connection(self, d: ReferenceDrive) -> None:
         # CiA 402 abort connection option code: fault (the drive's safe stop)
         if d.state in (DriveState.ENABLED, DriveState.QUICK_STOP, DriveState.READY):
             d.on_estop(self._t)
@@ -343,7 +343,7 @@ class Cia402Exoskeleton(VirtualExoskeleton):
         cw, torque = f.parse_rpdo1(data)
         self._apply_controlword(cn, d, cw, torque)
 
-    def _apply_controlword(self, cn: Cia402Node, d: Drive, cw: int, torque: int) -> None:
+    def _apply_controlword(self, cn: Cia402Node, d: ReferenceDrive, cw: int, torque: int) -> None:
         command = f.command_of(cw, cn.controlword)
         cn.controlword = cw
         cn.target_raw = torque

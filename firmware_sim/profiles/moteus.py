@@ -51,7 +51,7 @@ from exo_hil.can.messages import (
 from exo_hil.profiles import moteus_frames as m
 from exo_hil.profiles.moteus_frames import Mode, Register
 from firmware_sim.defects import Defect
-from firmware_sim.drive import Drive, StatusWindow
+from firmware_sim.drive import ReferenceDrive, StatusWindow
 from firmware_sim.exoskeleton import VirtualExoskeleton
 from firmware_sim.spec import ExoskeletonSpec
 
@@ -197,7 +197,7 @@ class MoteusExoskeleton(VirtualExoskeleton):
             return True
         return False
 
-    def _apply(self, node: MoteusNode, d: Drive) -> None:
+    def _apply(self, node: MoteusNode, d: ReferenceDrive) -> None:
         now = self._t
         if node.mode is Mode.STOPPED:
             if d.state is DriveState.FAULT:
@@ -231,14 +231,14 @@ class MoteusExoskeleton(VirtualExoskeleton):
                 )
         self._collect()
 
-    def _mode(self, d: Drive, node: MoteusNode) -> int:
+    def _mode(self, d: ReferenceDrive, node: MoteusNode) -> int:
         if d.state is DriveState.FAULT:
             return int(Mode.TIMEOUT if d.faults == FaultBits.WATCHDOG else Mode.FAULT)
         if d.state is DriveState.ENABLED:
             return int(Mode.POSITION)
         return int(Mode.STOPPED)
 
-    def _value(self, node: MoteusNode, d: Drive, register: int) -> float | None:
+    def _value(self, node: MoteusNode, d: ReferenceDrive, register: int) -> float | None:
         st = node.status
         if register == Register.MODE:
             return float(self._mode(d, node))
@@ -269,7 +269,7 @@ class MoteusExoskeleton(VirtualExoskeleton):
             return d.read_param(Param.REJECT_COUNT)
         return None
 
-    def _reply(self, node: MoteusNode, d: Drive, sub: m.Subframe) -> bytes:
+    def _reply(self, node: MoteusNode, d: ReferenceDrive, sub: m.Subframe) -> bytes:
         out = b""
         values: list[float] = []
         first = sub.start

@@ -126,8 +126,12 @@ def _corrupt(frame: can.Message) -> can.Message:
     )
 
 
-def run_case(name: str, cycles: int = CYCLES) -> tuple[str, list[str], list[str]]:
-    """SHA-256 of the frames out and counters, and the final q, dq as ``float.hex``."""
+def run_case(
+    name: str, cycles: int = CYCLES, compiled_drives: bool | None = None
+) -> tuple[str, list[str], list[str]]:
+    """SHA-256 of the frames out and counters, and the final q, dq as ``float.hex``
+    (``compiled_drives``: the drives as the compiled bank or the scalar reference;
+    None: the exoskeleton's own choice for the clock)."""
     source, overrides, clock, dbc, defects = CASES[name]
     cfg = _config(source, overrides)
     codec = Codec.load(dbc)
@@ -142,6 +146,7 @@ def run_case(name: str, cycles: int = CYCLES) -> tuple[str, list[str], list[str]
         defects=defects,
         environ={"EXOHIL_ALLOW_DEFECTS": "1"},
         time_source=lambda: wall[0],
+        compiled_drives=compiled_drives,
     )
     nodes = cfg.robot.node_ids
     n = len(nodes)
@@ -351,10 +356,13 @@ GOLDEN: dict[str, tuple[str, list[str], list[str]]] = {
 }
 
 
+@pytest.mark.parametrize("drives", ["reference", "bank"])
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_golden_cycle(name: str) -> None:
+def test_golden_cycle(name: str, drives: str) -> None:
+    """The same bits whether the drives are scalar reference drives or the compiled
+    bank (every case, realtime and defects included)."""
     want = GOLDEN[name]
-    got = run_case(name)
+    got = run_case(name, compiled_drives=drives == "bank")
     assert got[1] == want[1], "final q differs"
     assert got[2] == want[2], "final dq differs"
     assert got[0] == want[0], "frames out or counters differ"

@@ -11,7 +11,7 @@ import dataclasses
 import json
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from exo_hil.can.messages import (
     ControlWord,
     DriveState,
     DriveStatus,
+    Message,
     Sync,
     TorqueCommand,
     TorqueSetpoint,
@@ -32,7 +33,7 @@ from exo_hil.log import can as can_channel
 from exo_hil.log import events as events_channel
 from exo_hil.report.logfile import read_log
 from exo_hil.runtime.runner import RunOptions, run_session
-from firmware_sim.drive import Drive
+from firmware_sim.bank import DriveBank, ReferenceBank
 
 CODEC = Codec.load("exo.dbc")
 NODES = (1, 2, 3, 4, 5)
@@ -211,23 +212,45 @@ def test_a_session_on_a_bus_with_another_master_is_refused_before_any_enable(
     assert {r["id"] for r in _foreign_records(log)} == {0x080}
 
 
+def _lying_statuses(
+    monkeypatch: pytest.MonkeyPatch,
+    node: int,
+    after: int,
+    lie: Callable[[DriveStatus], DriveStatus],
+) -> None:
+    """Drive ``node``'s statuses while ENABLED are ``lie(status)`` after ``after`` of them."""
+    seen = {"n": 0}
+    for bank in (DriveBank, ReferenceBank):  # the drives in realtime, and in lockstep
+        real = bank.on_sync
+
+        def lying(
+            self: Any,
+            q: Sequence[float],
+            now: float,
+            periods: int = 1,
+            real: Callable[..., list[Message]] = real,
+        ) -> list[Message]:
+            out = real(self, q, now, periods)
+            for j, st in enumerate(out):
+                if (
+                    isinstance(st, DriveStatus)
+                    and st.node == node
+                    and st.state is DriveState.ENABLED
+                ):
+                    seen["n"] += 1
+                    if seen["n"] > after:
+                        out[j] = lie(st)
+            return out
+
+        monkeypatch.setattr(bank, "on_sync", lying)
+
+
 def test_drives_reporting_thirty_newton_metres_end_in_a_named_safe_stop(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The red team's drives reported 30 N·m applied while the summary said "limit
     violations 0". Now the session checks every report and stops on the first."""
-    real = Drive.on_sync
-    seen = {"n": 0}
-
-    def lying(self: Drive, q: float, now: float, periods: int = 1) -> DriveStatus:
-        st = real(self, q, now, periods)
-        if self.node == 2 and st.state is DriveState.ENABLED:
-            seen["n"] += 1
-            if seen["n"] > 1500:
-                return dataclasses.replace(st, torque_nm=30.0)
-        return st
-
-    monkeypatch.setattr(Drive, "on_sync", lying)
+    _lying_statuses(monkeypatch, 2, 1500, lambda st: dataclasses.replace(st, torque_nm=30.0))
     cfg = load_config(None, overrides={"timing.duration_s": 3.0}, environ={})
     log = tmp_path / "thirty.mcap"
     summary = tmp_path / "summary.json"
@@ -272,19 +295,12 @@ def test_a_drive_applying_a_command_never_sent_stops_the_session(
 ) -> None:
     """What a drive echoes is the counter of the command it applies: one the master
     never sent (a forger on another segment of the bus) is a safe stop of its own."""
-    real = Drive.on_sync
-    seen = {"n": 0}
 
-    def took_another(self: Drive, q: float, now: float, periods: int = 1) -> DriveStatus:
-        st = real(self, q, now, periods)
-        if self.node == 4 and st.state is DriveState.ENABLED:
-            seen["n"] += 1
-            if seen["n"] > 1200:
-                bogus = (st.command_counter + 100) % CODEC.counter_modulus
-                return dataclasses.replace(st, command_counter=bogus)
-        return st
+    def took_another(st: DriveStatus) -> DriveStatus:
+        bogus = (st.command_counter + 100) % CODEC.counter_modulus
+        return dataclasses.replace(st, command_counter=bogus)
 
-    monkeypatch.setattr(Drive, "on_sync", took_another)
+    _lying_statuses(monkeypatch, 4, 1200, took_another)
     cfg = load_config(None, overrides={"timing.duration_s": 2.0}, environ={})
     result = run_session(cfg, RunOptions(log_path=None, sim="inprocess"))
     assert result.exit_code == 23, result.reason
