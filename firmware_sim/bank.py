@@ -313,9 +313,16 @@ def kernel(compiled: bool = True) -> Callable[..., int]:
         import numba
 
         try:
-            _KERNEL = numba.njit(cache=True, nogil=True)(_step)
+            jitted = numba.njit(cache=True, nogil=True)(_step)
         except RuntimeError:  # no writable place for numba's cache: compile every time
-            _KERNEL = numba.njit(cache=False, nogil=True)(_step)
+            jitted = numba.njit(cache=False, nogil=True)(_step)
+        # compile (or load the cache) now, while the bank is built: numba does it on
+        # the first call, which would otherwise be a SYNC (0.2-3 s, after a realtime
+        # process has locked its memory)
+        f = np.zeros((len(_FLOAT_ROWS), 1))
+        i = np.zeros((len(_INT_ROWS), 1), dtype=np.int64)
+        jitted(f, i, np.zeros(1), 0.0, 1, 0.001, 0, 1, OP_SYNC)
+        _KERNEL = jitted
     return _KERNEL
 
 

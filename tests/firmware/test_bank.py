@@ -316,3 +316,14 @@ def test_a_wrong_number_of_settings_is_a_one_line_error() -> None:
     for cls in (DriveBank, ReferenceBank):
         with pytest.raises(FirmwareError, match=r"expected 2 settings \(one per node\), got 1"):
             cls([1, 2], [DriveSettings()], period_s=T)
+
+
+def test_the_kernel_is_compiled_when_the_bank_is_built_not_on_its_first_sync() -> None:
+    """numba compiles (or loads its cache) on a dispatcher's first call: a bank that
+    left it to its first SYNC would spend 0.2-3 s there, after a realtime process
+    locked its memory."""
+    from firmware_sim import bank as bank_module
+
+    DriveBank([1], [DriveSettings()], period_s=T)
+    assert bank_module._KERNEL is not None
+    assert len(bank_module._KERNEL.signatures) == 1
