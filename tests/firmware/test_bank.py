@@ -322,8 +322,14 @@ def test_the_kernel_is_compiled_when_the_bank_is_built_not_on_its_first_sync() -
     """numba compiles (or loads its cache) on a dispatcher's first call: a bank that
     left it to its first SYNC would spend 0.2-3 s there, after a realtime process
     locked its memory."""
-    from firmware_sim import bank as bank_module
+    import subprocess
+    import sys
 
-    DriveBank([1], [DriveSettings()], period_s=T)
-    assert bank_module._KERNEL is not None
-    assert len(bank_module._KERNEL.signatures) == 1
+    probe = (
+        "from firmware_sim import bank; from firmware_sim.settings import DriveSettings; "
+        "bank.DriveBank([1], [DriveSettings()], period_s=0.001); "
+        "print(len(bank._KERNEL.signatures))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1"  # in a fresh interpreter, before any SYNC
