@@ -13,9 +13,10 @@ column of the bank that runs the event code of the scalar reference
 defects, parameters, E2E counters) unchanged, on the bank's arrays. A SYNC on which a
 drive has something rare to do (a fault cause, a heartbeat due, a watchdog trip, a
 self-clearing fault) leaves that drive to the same reference code; an encoder with
-noise or latency is sampled by its :class:`~firmware_sim.encoder.Encoder` (its random
-draws stay Python's). ``tests/firmware/test_bank.py`` holds the bank equal to n
-reference drives bit for bit, compiled and as plain Python.
+noise is sampled by its :class:`~firmware_sim.encoder.Encoder` (its random draws stay
+Python's), one without by the kernel, delay line included.
+``tests/firmware/test_bank.py`` holds the bank equal to n reference drives bit for
+bit, compiled and as plain Python.
 
 Why compiled: written with numpy, the same bank cost 2-2.6x the n scalar drives at
 n = 5..8, numpy's fixed cost per call (``tools/bench_drives.py``). The kernel is
@@ -107,9 +108,13 @@ _INT_ROWS: tuple[tuple[str | None, str], ...] = (
     ("_no_slew", "NO_SLEW"),
     ("_no_watchdog", "NO_WATCHDOG"),
     ("_no_latch", "NO_LATCH"),
-    (None, "ENC_IDEAL"),
+    (None, "ENC_KERNEL"),  # the kernel steps this encoder (no noise)
     (None, "ENC_HAS_PREV"),
     (None, "MODULUS"),
+    # the encoder's delay line, a ring of latency + 1 samples (1: no latency)
+    (None, "ENC_SPAN"),
+    (None, "ENC_START"),
+    (None, "ENC_COUNT"),
 )
 _F = {name: row for row, (_, name) in enumerate(_FLOAT_ROWS)}
 _I = {name: row for row, (_, name) in enumerate(_INT_ROWS)}
@@ -132,9 +137,10 @@ OUT_POS, OUT_VEL, OUT_TORQUE, JOINT = range(29, 33)
 STATE, CMD_CTR, SENT_CTR, TARGET_CTR, PENDING_CTR, STATUS_CTR = range(6)
 CLAMPS_AMP, CLAMPS_RATE, HAS_TARGET, HAS_PENDING, AMP_FLAG, RATE_FLAG = range(6, 12)
 STO_ROW, RECEIPT, RANGE_CHECK, NO_AMP, NO_SLEW, NO_WATCHDOG, NO_LATCH = range(12, 19)
-ENC_IDEAL, ENC_HAS_PREV, MODULUS = range(19, 22)
+ENC_KERNEL, ENC_HAS_PREV, MODULUS, ENC_SPAN, ENC_START, ENC_COUNT = range(19, 25)
 assert len(_FLOAT_ROWS) == JOINT + 1 and _F["JOINT"] == JOINT and _F["ENC_V"] == ENC_V
-assert len(_INT_ROWS) == MODULUS + 1 and _I["MODULUS"] == MODULUS and _I["STO"] == STO_ROW
+assert len(_INT_ROWS) == ENC_COUNT + 1 and _I["ENC_COUNT"] == ENC_COUNT
+assert _I["STO"] == STO_ROW and _I["MODULUS"] == MODULUS
 
 #: what one call of :func:`_step` does
 OP_SYNC, OP_SAMPLE, OP_COMMIT, OP_END, OP_END_RECOMPUTE = range(5)
@@ -143,6 +149,8 @@ OP_SYNC, OP_SAMPLE, OP_COMMIT, OP_END, OP_END_RECOMPUTE = range(5)
 def _step(
     f: FloatArray,
     i: IntArray,
+    ring_p: FloatArray,
+    ring_g: IntArray,
     x: FloatArray,
     now_s: float,
     periods: int,
@@ -153,14 +161,15 @@ def _step(
 ) -> int:
     """One part of the cycle for the drives (columns) ``lo..hi-1``, in place.
 
-    - ``OP_SYNC``: sample the ideal encoders at the true positions ``x``
-      (``periods`` periods after the previous sample); then, for each drive with
+    - ``OP_SYNC``: sample the noiseless encoders at the true positions ``x``
+      (``periods`` periods after the previous sample; ``ring_p``/``ring_g``: each
+      one's delay line of positions and the periods before each); then, for each drive with
       nothing rare to do, latch, compute the torque and put the status values in
       ``OUT_POS..OUT_TORQUE`` (the frame's counter in ``SENT_CTR``). Returns the
       drives (a bit per column) that left it after the encoder: a fault cause, a
       heartbeat due, a watchdog trip or a self-clearing fault, for the reference's
       :meth:`~ReferenceDrive.check` and the rest of its SYNC.
-    - ``OP_SAMPLE``: the ideal encoders only.
+    - ``OP_SAMPLE``: the noiseless encoders only.
     - ``OP_COMMIT``: count the clamps; ``JOINT`` = the torque on the joint at the
       true velocities ``x`` (quantized, minus friction).
     - ``OP_END`` / ``OP_END_RECOMPUTE``: the torque becomes the slew base (and is
@@ -199,20 +208,36 @@ def _step(
             if op == OP_END:
                 continue
         else:
-            # the encoder (Encoder.sample without noise or latency)
-            if i[ENC_IDEAL, k]:
+            # the encoder (Encoder.sample without noise)
+            if i[ENC_KERNEL, k]:
                 p = (np.floor(x[k] * f[ENC_SCALE, k] + 0.5) + 0.0) * f[ENC_TO_RAD, k]
+                # the delay line: the sample reported is the oldest of the last
+                # latency + 1, with the periods before it (the deque of Encoder)
+                span = i[ENC_SPAN, k]
+                first = i[ENC_START, k]
+                count = i[ENC_COUNT, k]
+                if count < span:
+                    ring_p[k, count] = p
+                    ring_g[k, count] = periods
+                    i[ENC_COUNT, k] = count + 1
+                else:
+                    ring_p[k, first] = p
+                    ring_g[k, first] = periods
+                    first = (first + 1) % span
+                    i[ENC_START, k] = first
+                p = ring_p[k, first]
+                gap = ring_g[k, first]
                 v = f[ENC_V, k]
                 if not i[ENC_HAS_PREV, k]:
                     i[ENC_HAS_PREV, k] = 1
                     f[ENC_PREV, k] = p
-                elif periods == 1:
+                elif gap == 1:
                     v = v + f[ENC_ALPHA, k] * ((p - f[ENC_PREV, k]) / period_s - v)
                     f[ENC_V, k] = v
                     f[ENC_PREV, k] = p
-                elif periods > 0:
-                    alpha = 1.0 - (1.0 - f[ENC_ALPHA, k]) ** float(periods)
-                    v = v + alpha * ((p - f[ENC_PREV, k]) / (periods * period_s) - v)
+                elif gap > 0:
+                    alpha = 1.0 - (1.0 - f[ENC_ALPHA, k]) ** float(gap)
+                    v = v + alpha * ((p - f[ENC_PREV, k]) / (gap * period_s) - v)
                     f[ENC_V, k] = v
                     f[ENC_PREV, k] = p
                 f[POS, k] = p
@@ -321,7 +346,8 @@ def kernel(compiled: bool = True) -> Callable[..., int]:
         # process has locked its memory)
         f = np.zeros((len(_FLOAT_ROWS), 1))
         i = np.zeros((len(_INT_ROWS), 1), dtype=np.int64)
-        jitted(f, i, np.zeros(1), 0.0, 1, 0.001, 0, 1, OP_SYNC)
+        ring_g = np.zeros((1, 1), dtype=np.int64)
+        jitted(f, i, np.zeros((1, 1)), ring_g, np.zeros(1), 0.0, 1, 0.001, 0, 1, OP_SYNC)
         _KERNEL = jitted
     return _KERNEL
 
@@ -398,7 +424,10 @@ class DriveBank:
         self.i = np.zeros((len(_INT_ROWS), n), dtype=np.int64)
         self.i[MODULUS] = modulus
         self.f[ENC_SCALE] = self.f[ENC_TO_RAD] = self.f[ENC_ALPHA] = 1.0
-        self.i[ENC_IDEAL] = 1
+        self.i[ENC_KERNEL] = self.i[ENC_SPAN] = 1
+        # the encoders' delay lines (widened by _set_encoder for a longer latency)
+        self.ring_p = np.zeros((n, 1))
+        self.ring_g = np.zeros((n, 1), dtype=np.int64)
         # the views the drives' Python code reads and writes through: an element of a
         # memoryview is a Python float or int, at half the cost of a numpy scalar
         # (typed Any: typeshed's memoryview takes neither a 2-d index nor a float)
@@ -408,22 +437,28 @@ class DriveBank:
         self._out = self.f[OUT_POS : OUT_TORQUE + 1]
         self._out_ints = self.i[STATE : SENT_CTR + 1]
         self._joint = self.f[JOINT]
-        #: the encoders the kernel does not step (noise or latency), by column
+        #: the encoders the kernel does not step (with noise), by column
         self.encoders: list[Encoder | None] = [None] * n
         self._sampled: list[tuple[int, Encoder]] = []
         self._kernel = kernel(compiled)
 
     def _set_encoder(self, k: int, enc: Encoder) -> None:
-        """Drive ``k``'s encoder was (re)built: a fresh ideal one is the kernel's."""
-        ideal = enc.ideal
+        """Drive ``k``'s encoder was (re)built: a fresh noiseless one is the kernel's."""
+        noiseless = enc.noiseless
         f = self.f
-        self.i[ENC_IDEAL, k] = ideal
-        self.i[ENC_HAS_PREV, k] = 0
+        i = self.i
+        i[ENC_KERNEL, k] = noiseless
+        i[ENC_HAS_PREV, k] = i[ENC_START, k] = i[ENC_COUNT, k] = 0
+        span = i[ENC_SPAN, k] = enc.latency_samples + 1
+        if span > self.ring_p.shape[1]:
+            widen = span - self.ring_p.shape[1]
+            self.ring_p = np.pad(self.ring_p, ((0, 0), (0, widen)))
+            self.ring_g = np.pad(self.ring_g, ((0, 0), (0, widen)))
         f[ENC_SCALE, k] = enc.counts_per_rad
         f[ENC_TO_RAD, k] = enc.rad_per_count
         f[ENC_ALPHA, k] = enc.alpha
         f[ENC_PREV, k] = f[ENC_V, k] = 0.0
-        self.encoders[k] = None if ideal else enc
+        self.encoders[k] = None if noiseless else enc
         self._sampled = [(c, e) for c, e in enumerate(self.encoders) if e is not None]
 
     # -- the cycle --------------------------------------------------------------------
@@ -444,7 +479,19 @@ class DriveBank:
             x[lo:hi] = q
         if self._sampled:
             self._sample_python(q, periods, lo, hi)
-        rare = self._kernel(self.f, self.i, x, now_s, periods, self.period_s, lo, hi, OP_SYNC)
+        rare = self._kernel(
+            self.f,
+            self.i,
+            self.ring_p,
+            self.ring_g,
+            x,
+            now_s,
+            periods,
+            self.period_s,
+            lo,
+            hi,
+            OP_SYNC,
+        )
         if whole:
             pos, vel, torque = self._out.tolist()
             state, cmd, sent = self._out_ints.tolist()
@@ -492,14 +539,18 @@ class DriveBank:
         physics interval at the true velocities ``velocity_rad_s``; counts the clamps."""
         x = self._x
         x[:] = velocity_rad_s
-        self._kernel(self.f, self.i, x, 0.0, 0, self.period_s, 0, self.n, OP_COMMIT)
+        self._kernel(
+            self.f, self.i, self.ring_p, self.ring_g, x, 0.0, 0, self.period_s, 0, self.n, OP_COMMIT
+        )
         out: list[float] = self._joint.tolist()
         return out
 
     def end_interval(self, recompute: bool = True) -> None:
         """:meth:`ReferenceDrive.end_interval` for every drive."""
         op = OP_END_RECOMPUTE if recompute else OP_END
-        self._kernel(self.f, self.i, self._x, 0.0, 0, self.period_s, 0, self.n, op)
+        self._kernel(
+            self.f, self.i, self.ring_p, self.ring_g, self._x, 0.0, 0, self.period_s, 0, self.n, op
+        )
 
     def applied_torques(self) -> list[float]:
         """The setpoints committed for the last physics interval."""
@@ -735,7 +786,19 @@ class Drive(ReferenceDrive):
         if bank.encoders[k] is None:
             bank._x[k] = q_true_rad
             x = bank._x
-            bank._kernel(bank.f, bank.i, x, now_s, periods, bank.period_s, k, k + 1, OP_SAMPLE)
+            bank._kernel(
+                bank.f,
+                bank.i,
+                bank.ring_p,
+                bank.ring_g,
+                x,
+                now_s,
+                periods,
+                bank.period_s,
+                k,
+                k + 1,
+                OP_SAMPLE,
+            )
         else:
             self._pos, self._vel = self._encoder.sample(q_true_rad, periods)
         self.check(now_s)
@@ -757,7 +820,19 @@ class Drive(ReferenceDrive):
         bank = self._bank
         k = self._k
         bank._x[k] = velocity_rad_s
-        bank._kernel(bank.f, bank.i, bank._x, 0.0, 0, bank.period_s, k, k + 1, OP_COMMIT)
+        bank._kernel(
+            bank.f,
+            bank.i,
+            bank.ring_p,
+            bank.ring_g,
+            bank._x,
+            0.0,
+            0,
+            bank.period_s,
+            k,
+            k + 1,
+            OP_COMMIT,
+        )
         return float(bank.f[JOINT, k])
 
     def end_interval(self, recompute: bool = True) -> None:
@@ -765,7 +840,9 @@ class Drive(ReferenceDrive):
         bank = self._bank
         k = self._k
         op = OP_END_RECOMPUTE if recompute else OP_END
-        bank._kernel(bank.f, bank.i, bank._x, 0.0, 0, bank.period_s, k, k + 1, op)
+        bank._kernel(
+            bank.f, bank.i, bank.ring_p, bank.ring_g, bank._x, 0.0, 0, bank.period_s, k, k + 1, op
+        )
 
 
 def _install_fields(cls: Any) -> None:

@@ -83,10 +83,16 @@ class Encoder:
         return self._alpha
 
     @property
-    def ideal(self) -> bool:
-        """No noise and no latency: its state is the previous position and velocity
-        alone, what :class:`~firmware_sim.bank.DriveBank`'s kernel steps itself."""
-        return self._noise <= 0.0 and self._buf is None
+    def noiseless(self) -> bool:
+        """No noise: no random draw, what :class:`~firmware_sim.bank.DriveBank`'s
+        kernel steps itself (its delay line included)."""
+        return self._noise <= 0.0
+
+    @property
+    def latency_samples(self) -> int:
+        """Samples of delay on the reading."""
+        buf = self._buf
+        return 0 if buf is None or buf.maxlen is None else buf.maxlen - 1
 
     def sample(self, q_rad: float, periods: int = 1) -> tuple[float, float]:
         """Feed the true position ``periods`` periods after the previous sample; return

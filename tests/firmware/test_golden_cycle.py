@@ -55,6 +55,8 @@ CASES: dict[str, tuple[str | None, dict[str, Any], str, str, tuple[str, ...]]] =
     "default5": (None, {}, "lockstep", "exo.dbc", ()),
     "example1": ("example1", {}, "lockstep", "exo.dbc", ()),
     "example2": ("example2", {"patient.payload_start_s": 0.5}, "lockstep", "exo.dbc", ()),
+    # a noiseless encoder with latency (arm8's): the delay line the bank's kernel steps
+    "latency5": (None, {"drives.encoder_latency_samples": 3}, "realtime", "exo.dbc", ()),
     # every optional model term on: encoder noise and latency, patient stiffness,
     # damping, spasticity and effort, end stops with range check, STO
     "loaded5": (
@@ -352,6 +354,23 @@ GOLDEN: dict[str, tuple[str, list[str], list[str]]] = {
         "c5d61c86bd6d2bf5670a5f15cca29e6777d7c31b4b38fba43512a35a7feac54e",
         ["-0x1.3672a22ba1555p+1", "-0x1.86084d3f84e63p-1", "0x1.0ecc328d64c12p+1"],
         ["-0x1.111bcf934bb1bp+2", "-0x1.b12a979e65406p+0", "-0x1.76353f4652d86p-1"],
+    ),
+    "latency5": (
+        "5324bcec829e998b0178a2f8766eb7df67ab4aa8eef16643cd83df1ab4d7936f",
+        [
+            "-0x1.0b266a79ac485p+0",
+            "-0x1.69f94f8876e63p-1",
+            "0x1.38870e01676afp+2",
+            "0x1.2c8c1511e785ep-1",
+            "-0x1.35428e62af660p+1",
+        ],
+        [
+            "-0x1.30dfb0c828424p-1",
+            "0x1.68b243e368209p+0",
+            "0x1.4396c0a0e3aa5p+3",
+            "0x1.819854e7fef70p-3",
+            "-0x1.0b98947a73191p+3",
+        ],
     ),
 }
 
