@@ -62,9 +62,16 @@ def test_envelope_fast_path_matches_general_path(n: int, seed: int, qp: str) -> 
         q = rng.uniform(-0.4, 0.4, n)
         u_a = fast.u_prev
         u_f = fast.step(y, yd, q=q)
+        status_f = fast.info()["qp_status"]
         u_g = gen._checked_step(y, yd, q, u_a)
-        # the same problem up to round-off (Hildreth's 20 sweeps amplify it a little)
-        np.testing.assert_allclose(u_f, u_g, rtol=0, atol=1e-9)
+        status_g = gen.info()["qp_status"]
+        assert status_f == status_g
+        # the same problem up to round-off (Hildreth's 20 sweeps amplify it a little);
+        # a PIQP solve that ran out of iterations (seed 162, n = 2: both paths at 100)
+        # hands both the last interior iterate, where round-off has had 100 iterations
+        # to grow: they agree to the solver's progress, not to round-off
+        unconverged = qp == "piqp" and status_f != "solved"
+        np.testing.assert_allclose(u_f, u_g, rtol=0, atol=1e-4 if unconverged else 1e-9)
         y = y + 0.3 * (u_f - y)
 
 
