@@ -352,6 +352,23 @@ def kernel(compiled: bool = True) -> Callable[..., int]:
     return _KERNEL
 
 
+def _per_drive(
+    nodes: Sequence[int],
+    settings: Sequence[DriveSettings],
+    seeds: Sequence[int] | None,
+    windows: Sequence[StatusWindow] | None,
+) -> tuple[list[int], list[StatusWindow]]:
+    """A bank's per-drive arguments checked, with their defaults (seed 0, no window)."""
+    n = len(nodes)
+    for what, given in (("settings", settings), ("seeds", seeds), ("windows", windows)):
+        if given is not None and len(given) != n:
+            raise FirmwareError(f"drive bank: expected {n} {what} (one per node), got {len(given)}")
+    return (
+        list(seeds) if seeds is not None else [0] * n,
+        list(windows) if windows is not None else [StatusWindow()] * n,
+    )
+
+
 class DriveBank:
     """n joint drives stepped as arrays (see the module docstring).
 
@@ -388,13 +405,8 @@ class DriveBank:
         compiled: bool = True,
     ) -> None:
         n = len(nodes)
-        if len(settings) != n:
-            raise FirmwareError(
-                f"drive bank: expected {n} settings (one per node), got {len(settings)}"
-            )
+        seeds, windows = _per_drive(nodes, settings, seeds, windows)
         self._allocate(n, period_s, counter_modulus, compiled)
-        seeds = list(seeds) if seeds is not None else [0] * n
-        windows = list(windows) if windows is not None else [StatusWindow()] * n
         self.drives: tuple[Drive, ...] = tuple(
             Drive(
                 node,
@@ -576,12 +588,7 @@ class ReferenceBank:
         windows: Sequence[StatusWindow] | None = None,
     ) -> None:
         n = len(nodes)
-        if len(settings) != n:
-            raise FirmwareError(
-                f"drive bank: expected {n} settings (one per node), got {len(settings)}"
-            )
-        seeds = list(seeds) if seeds is not None else [0] * n
-        windows = list(windows) if windows is not None else [StatusWindow()] * n
+        seeds, windows = _per_drive(nodes, settings, seeds, windows)
         self.n = n
         self.drives: tuple[ReferenceDrive, ...] = tuple(
             ReferenceDrive(

@@ -52,31 +52,16 @@ def _trajectory(n: int, cycles: int) -> tuple[list[list[float]], list[list[float
     return q, tau
 
 
-def _bank_run(n: int, q: list[list[float]], tau: list[list[float]]) -> Callable[[], list[str]]:
+def _run(
+    make: Callable[..., DriveBank | ReferenceBank],
+    n: int,
+    q: list[list[float]],
+    tau: list[list[float]],
+) -> Callable[[], list[str]]:
+    """One timed run: ``make``'s drives through the cycles of ``q`` and ``tau``."""
+
     def run() -> list[str]:
-        bank = DriveBank(list(range(1, n + 1)), [_settings()] * n, period_s=T)
-        drives = bank.drives
-        for i, d in enumerate(drives):
-            d.boot(0.0)
-            d.on_command(TorqueSetpoint(i + 1, 0.0, ControlWord.READY), 0, 0.0)
-        seen: list[str] = []
-        for k, (qk, tk) in enumerate(zip(q, tau, strict=True)):
-            now = k * T
-            for i, d in enumerate(drives):
-                d.on_command(TorqueSetpoint(i + 1, tk[i], ControlWord.ENABLE), k % 256, now)
-            out: list[Message] = bank.on_sync(qk, now)
-            torques = bank.commit(qk)
-            bank.end_interval(False)
-            if k % 97 == 0:
-                seen.append(repr((out, torques)))
-        return seen
-
-    return run
-
-
-def _reference_run(n: int, q: list[list[float]], tau: list[list[float]]) -> Callable[[], list[str]]:
-    def run() -> list[str]:
-        bank = ReferenceBank(list(range(1, n + 1)), [_settings()] * n, period_s=T)
+        bank = make(list(range(1, n + 1)), [_settings()] * n, period_s=T)
         drives = bank.drives
         for i, d in enumerate(drives):
             d.boot(0.0)
@@ -132,9 +117,10 @@ def bench(ns: Sequence[int], cycles: int, repeats: int) -> None:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"{'n':>3} {'variant':<10} {'median µs/cycle':>16} {'min':>8} {'x ref':>7}")
     gains: dict[int, float] = {}
+    DriveBank([1], [_settings()], period_s=T)  # the kernel compiled or loaded: not timed
     for n in ns:
         q, tau = _trajectory(n, cycles)
-        bank, ref = _bank_run(n, q, tau), _reference_run(n, q, tau)
+        bank, ref = _run(DriveBank, n, q, tau), _run(ReferenceBank, n, q, tau)
         times: dict[str, list[float]] = {"bank": [], "reference": []}
         for _ in range(repeats):
             tb, seen_b = _time(bank, cycles)

@@ -144,25 +144,15 @@ def test_bank_and_reference_agree_bit_for_bit(
         defects |= int(d)
     nodes = list(range(1, n + 1))
     seeds = [11 * i + 3 for i in range(n)]
-    bank = DriveBank(
-        nodes,
-        [s for s, _ in drives],
-        period_s=T,
-        counter_modulus=16,
-        defects=defects,
-        seeds=seeds,
-        windows=[w for _, w in drives],
-        compiled=compiled,
-    )
-    ref_bank = ReferenceBank(
-        nodes,
-        [s for s, _ in drives],
-        period_s=T,
-        counter_modulus=16,
-        defects=defects,
-        seeds=seeds,
-        windows=[w for _, w in drives],
-    )
+    kw: dict[str, Any] = {
+        "period_s": T,
+        "counter_modulus": 16,
+        "defects": defects,
+        "seeds": seeds,
+        "windows": [w for _, w in drives],
+    }
+    bank = DriveBank(nodes, [s for s, _ in drives], compiled=compiled, **kw)
+    ref_bank = ReferenceBank(nodes, [s for s, _ in drives], **kw)
     refs = list(ref_bank.drives)
     k = 0
     ctr = 0
