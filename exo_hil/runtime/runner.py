@@ -61,6 +61,11 @@ class RunOptions:
     #: (its start-up: imports, the model, the bus); the heartbeat wait starts after it
     ready_timeout_s: float = 120.0
     live: tuple[str, int] | None = None  #: (host, port) of the live view; None: off
+    #: ``sim="inprocess"``: the drives as the compiled bank (True), as scalar drives
+    #: (False), or the exoskeleton's choice (None: scalar in lockstep). A process that
+    #: runs many sessions (a reproduction's or a sweep's worker) loads the bank once
+    #: and gains on every cycle (firmware_sim.bank.make_bank)
+    compiled_drives: bool | None = None
 
 
 def default_log_path(cfg: Config, now: float | None = None) -> Path:
@@ -364,6 +369,7 @@ def run_session(
                 key=key,
                 clock="lockstep",
                 seed=cfg.session.seed,
+                compiled_drives=opts.compiled_drives,
             )
             stack.callback(exo.close)
             service = exo.poll

@@ -162,6 +162,7 @@ class Cia402Exoskeleton(VirtualExoskeleton):
         environ: Mapping[str, str] | None = None,
         time_source: Callable[[], float] | None = None,
         eds: str = "cia402.eds",
+        compiled_drives: bool | None = None,
     ) -> None:
         self.nodes = {node: Cia402Node(node, load_od(node, eds)) for node in spec.node_ids}
         kwargs: dict[str, Any] = {} if time_source is None else {"time_source": time_source}
@@ -174,6 +175,7 @@ class Cia402Exoskeleton(VirtualExoskeleton):
             seed=seed,
             defects=defects,
             environ=environ,
+            compiled_drives=compiled_drives,
             **kwargs,
         )
         for cn in self.nodes.values():  # the boot-up message is out (or had no bus)

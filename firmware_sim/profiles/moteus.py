@@ -111,6 +111,7 @@ class MoteusExoskeleton(VirtualExoskeleton):
         defects: Iterable[str] = (),
         environ: Mapping[str, str] | None = None,
         time_source: Callable[[], float] | None = None,
+        compiled_drives: bool | None = None,
     ) -> None:
         self.nodes = {node: MoteusNode(node) for node in spec.node_ids}
         self._answered: set[int] = set()  # drives whose state was queried this cycle
@@ -123,6 +124,7 @@ class MoteusExoskeleton(VirtualExoskeleton):
             seed=seed,
             defects=defects,
             environ=environ,
+            compiled_drives=compiled_drives,
             **kwargs,
         )
         for d in self.drives:
