@@ -338,9 +338,9 @@ def kernel(compiled: bool = True) -> Callable[..., int]:
         import numba
 
         try:
-            jitted = numba.njit(cache=True, nogil=True)(_step)
+            jitted = numba.njit(cache=True)(_step)
         except RuntimeError:  # no writable place for numba's cache: compile every time
-            jitted = numba.njit(cache=False, nogil=True)(_step)
+            jitted = numba.njit(cache=False)(_step)
         # compile (or load the cache) now, while the bank is built: numba does it on
         # the first call, which would otherwise be a SYNC (0.2-3 s, after a realtime
         # process has locked its memory)
