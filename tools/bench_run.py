@@ -13,6 +13,9 @@ Rows:
   (``vbus.configure(relay=True)``: the transport before the shared-memory ring, two
   hand-overs a direction), the baseline of the row above.
 - ``in-process``: the same with the exoskeleton in this process on the loopback bus.
+- ``in-process, bank``: the same with the drives as the compiled bank
+  (:mod:`firmware_sim.bank`, what realtime steps), its kernel loaded before the run:
+  the difference per cycle.
   Target: ≥ 10× faster than real time (≤ 100 µs a cycle) and ≥ 5× the naive row.
 - ``naive in-process``: the same session assembled from naive parts: cantools strict
   encode/decode for every frame (the codec's reference path), python-can's
@@ -91,6 +94,8 @@ from exo_hil.runtime.exoskeleton_spec import exoskeleton_spec
 from exo_hil.runtime.recorder import SessionRecorder
 from exo_hil.runtime.runner import RunOptions, run_session
 from exo_hil.runtime.session import Session, SessionResult
+from firmware_sim.bank import DriveBank
+from firmware_sim.settings import DriveSettings
 
 
 def naive_session(cfg: Config, log: Path) -> SessionResult:
@@ -612,6 +617,23 @@ def main() -> int:
         target = f"≥ 10× real time (≤ 100 µs a cycle); {steal_since(ticks)}"
         print(_row("in-process", res, wall, target), flush=True)
         rows.append(("in-process", res, wall))
+        # the same session with the drives as the compiled bank (what realtime steps, and
+        # a reproduction's workers): per cycle, its kernel loaded before the clock starts
+        DriveBank([1], [DriveSettings()], period_s=cfg.timing.period_s)  # load it: not timed
+        t0, ticks = time.perf_counter(), host_ticks()
+        banked = _session(
+            cfg,
+            RunOptions(log_path=tmp / "inprocess-bank.mcap", sim="inprocess", compiled_drives=True),
+        )
+        wall_b = time.perf_counter() - t0
+        print(_row("in-process, bank", banked, wall_b, steal_since(ticks)), flush=True)
+        if res.run_cycles and banked.run_cycles:
+            per = res.run_wall_s / res.run_cycles
+            per_b = banked.run_wall_s / banked.run_cycles
+            print(
+                f"in-process, drives as the compiled bank: {(per - per_b) * 1e6:+.1f} µs a cycle "
+                f"(the scalar drives' cycle is {per / per_b:.3f}× the bank's)"
+            )
         short_cfg = load_config(None, overrides={"timing.duration_s": min(2.0, args.duration / 4)})
         short, _, short_cpu = _cross_process_cpu(short_cfg, tmp / "process-short.mcap")
         cpu_lines = _cpu_rows((short, short_cpu), (rows[0][1], cpu), cfg.timing.period_s)
