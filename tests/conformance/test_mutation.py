@@ -63,7 +63,11 @@ def test_every_defect_has_an_expectation() -> None:
 
 
 def run_inprocess(
-    defect: str | None, *, only: tuple[str, ...] = (), settings: SuiteSettings | None = None
+    defect: str | None,
+    *,
+    only: tuple[str, ...] = (),
+    settings: SuiteSettings | None = None,
+    compiled_drives: bool | None = None,
 ) -> SuiteResult:
     cfg = load_config(None, overrides=VIRTUAL_OVERRIDES, environ={})
     codec = Codec.load(cfg.bus.dbc)
@@ -76,6 +80,7 @@ def run_inprocess(
         defects=[defect] if defect else [],
         environ={"EXOHIL_ALLOW_DEFECTS": "1"},
         key=key,
+        compiled_drives=compiled_drives,
     )
     try:
         h = Harness(
@@ -100,9 +105,12 @@ def failed(suite: SuiteResult) -> set[str]:
     return {r.id for r in suite.results if r.status in (Status.FAIL, Status.ERROR)}
 
 
+@pytest.mark.parametrize("drives", ["scalar", "bank"])
 @pytest.mark.parametrize("defect", [None, *DEFECT_NAMES])
-def test_inprocess_suite_fails_with_the_matching_checks(defect: str | None) -> None:
-    suite = run_inprocess(defect)
+def test_inprocess_suite_fails_with_the_matching_checks(defect: str | None, drives: str) -> None:
+    """The whole suite passes on healthy drives, and each defect fails its checks,
+    whether the drives are scalar reference drives or the compiled bank (realtime's)."""
+    suite = run_inprocess(defect, compiled_drives=drives == "bank")
     got = failed(suite)
     if defect is None:
         assert not got, [r.summary() for r in suite.results if r.id in got]
