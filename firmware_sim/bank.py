@@ -142,6 +142,8 @@ assert len(_FLOAT_ROWS) == JOINT + 1 and _F["JOINT"] == JOINT and _F["ENC_V"] ==
 assert len(_INT_ROWS) == ENC_COUNT + 1 and _I["ENC_COUNT"] == ENC_COUNT
 assert _I["STO"] == STO_ROW and _I["MODULUS"] == MODULUS
 
+#: the most drives one bank steps (bits of the kernel's int64 answer)
+MAX_DRIVES = 62
 #: what one call of :func:`_step` does
 OP_SYNC, OP_SAMPLE, OP_COMMIT, OP_END, OP_END_RECOMPUTE = range(5)
 
@@ -405,6 +407,8 @@ class DriveBank:
         compiled: bool = True,
     ) -> None:
         n = len(nodes)
+        if n > MAX_DRIVES:  # the kernel returns its rare drives as the bits of an int64
+            raise FirmwareError(f"drive bank: expected at most {MAX_DRIVES} drives, got {n}")
         seeds, windows = _per_drive(nodes, settings, seeds, windows)
         self._allocate(n, period_s, counter_modulus, compiled)
         self.drives: tuple[Drive, ...] = tuple(

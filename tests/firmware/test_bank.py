@@ -306,6 +306,8 @@ def test_a_wrong_number_of_settings_is_a_one_line_error() -> None:
     for cls in (DriveBank, ReferenceBank):
         with pytest.raises(FirmwareError, match=r"expected 2 settings \(one per node\), got 1"):
             cls([1, 2], [DriveSettings()], period_s=T)
+    with pytest.raises(FirmwareError, match="expected at most 62 drives, got 63"):
+        DriveBank(list(range(63)), [DriveSettings()] * 63, period_s=T)
 
 
 def test_the_kernel_is_compiled_when_the_bank_is_built_not_on_its_first_sync() -> None:
