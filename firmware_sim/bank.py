@@ -484,9 +484,11 @@ class DriveBank:
             if lo <= k < hi:
                 f[POS, k], f[VEL, k] = enc.sample(q[k - lo], periods)
 
-    def _sync(self, q: Sequence[float], now_s: float, periods: int, lo: int, hi: int) -> list[Any]:
+    def _sync(
+        self, q: Sequence[float], now_s: float, periods: int, lo: int, hi: int, drain: bool = True
+    ) -> list[Any]:
         """SYNC on drives ``lo..hi-1`` (``q``: their true positions): each one's queued
-        messages, then its status."""
+        messages (``drain``; else they stay in its outbox), then its status."""
         x = self._x
         whole = lo == 0 and hi == self.n
         if whole:
@@ -535,7 +537,7 @@ class DriveBank:
                     d._digest,
                 )
             box = d.outbox
-            if box:
+            if box and drain:
                 out += box
                 box.clear()
             out.append(status)
@@ -794,24 +796,24 @@ class Drive(ReferenceDrive):
         """Sample the encoder at ``now_s``; limit checks; watchdog."""
         bank = self._bank
         k = self._k
-        if bank.encoders[k] is None:
-            bank._x[k] = q_true_rad
-            x = bank._x
-            bank._kernel(
-                bank.f,
-                bank.i,
-                bank.ring_p,
-                bank.ring_g,
-                x,
-                now_s,
-                periods,
-                bank.period_s,
-                k,
-                k + 1,
-                OP_SAMPLE,
-            )
-        else:
-            self._pos, self._vel = self._encoder.sample(q_true_rad, periods)
+        if bank.encoders[k] is not None:  # with noise: the Encoder's, as the reference
+            super().sample(q_true_rad, now_s, periods)
+            return
+        bank._x[k] = q_true_rad
+        x = bank._x
+        bank._kernel(
+            bank.f,
+            bank.i,
+            bank.ring_p,
+            bank.ring_g,
+            x,
+            now_s,
+            periods,
+            bank.period_s,
+            k,
+            k + 1,
+            OP_SAMPLE,
+        )
         self.check(now_s)
 
     def on_sync(self, q_true_rad: float, now_s: float, periods: int = 1) -> Any:
@@ -819,12 +821,7 @@ class Drive(ReferenceDrive):
 
         Messages queued on the way (heartbeat, emergency) are in :attr:`outbox`."""
         k = self._k
-        box = self.outbox
-        before = list(box)
-        box.clear()
-        sent = self._bank._sync((q_true_rad,), now_s, periods, k, k + 1)
-        box[:] = before + sent[:-1]  # _sync hands the queued messages over with the status
-        return sent[-1]
+        return self._bank._sync((q_true_rad,), now_s, periods, k, k + 1, drain=False)[0]
 
     def commit(self, velocity_rad_s: float) -> float:
         """:meth:`ReferenceDrive.commit`: the bank's step on this column."""
