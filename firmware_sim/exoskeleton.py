@@ -199,6 +199,13 @@ class VirtualExoskeleton(BusSide):
                 "virtual exoskeleton started WITH DEFECTS (mask 0x%02X): not a safe drive set",
                 int(self.defects),
             )
+        # realtime: the longest a frame waited for this process, this second and the
+        # one before (what a watchdog trip is told against: _watchdog_tripped)
+        self._waited = [0.0, 0.0]
+        self._waited_until = self._wall0 + 1.0
+        if self._realtime:
+            for d in self.drives:
+                d.on_watchdog = self._watchdog_tripped
         for d in self.drives:
             d.boot(0.0)
         self._collect()
@@ -246,7 +253,10 @@ class VirtualExoskeleton(BusSide):
         if not self._arrivals or not frame.timestamp:
             return self._t
         now = self._now_wall()
-        at = now - (time.time() - frame.timestamp) - self._wall0
+        waited = time.time() - frame.timestamp
+        if waited > self._waited[0]:
+            self._waited[0] = waited
+        at = now - waited - self._wall0
         return min(max(self._t, at), now - self._wall0)
 
     def _flush(self) -> None:
@@ -353,11 +363,34 @@ class VirtualExoskeleton(BusSide):
             frames = self._recv_batch(0.0)
         if self.clock == "realtime":
             self._run_due_ticks()
+            now = self._now_wall()
+            if now >= self._waited_until:
+                self._waited_until = now + 1.0
+                self._waited[1], self._waited[0] = self._waited[0], 0.0
         elif not handled:
             self._idle_heartbeat(waited_from)
         if self._tx:
             self._flush()
         return handled
+
+    def _watchdog_tripped(self, drive: ReferenceDrive, now_s: float, last_valid_s: float) -> None:
+        """Realtime: say whose silence tripped ``drive``'s command watchdog. The drives
+        judge it on the bus's clock (a frame counts from its arrival), so a trip is the
+        master's silence; the longest a frame waited for this process tells a host
+        stall here apart (the master's log cannot: it is stamped with its cycles)."""
+        wall_offset = time.time() - self._now_wall() + self._wall0
+        _log.warning(
+            "drive %d: command watchdog tripped at %.4f s (wall clock %.4f): no valid "
+            "command for %.1f ms (timeout %.1f ms; the last one arrived at %.4f s); "
+            "frames waited up to %.1f ms for this process in the last 1-2 s",
+            drive.node,
+            now_s,
+            now_s + wall_offset,
+            (now_s - last_valid_s) * 1e3,
+            drive.settings.watchdog_timeout_s * 1e3,
+            last_valid_s,
+            max(self._waited) * 1e3,
+        )
 
     def _idle_heartbeat(self, waited_from: float) -> None:
         # Lockstep without SYNCs: the drives' clock stands still, but a master waiting
@@ -410,6 +443,10 @@ class VirtualExoskeleton(BusSide):
         """Serve the bus until ``stop`` is set (blocking; used by the process mode);
         then bring the drives to their safe state (:meth:`safe_stop`) before returning."""
         stop = stop or threading.Event()
+        if self._realtime and not self.cycles:
+            # the physics runs on from when the serving starts: the time this process
+            # took to come to it (its memory locked, its priority set) ran no period late
+            self._next_free_wall = max(self._next_free_wall, self._now_wall() + self.period_s)
         try:
             while not stop.is_set() and not self._closed:
                 self.poll(0.05 if self.clock == "lockstep" else self.period_s)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 
 from exo_hil.can.constructors import compile_constructor
 from exo_hil.can.messages import (
@@ -128,6 +129,7 @@ class ReferenceDrive(DriveParameters):
         "e2e_consecutive",
         "emergencies",
         "node",
+        "on_watchdog",
         "outbox",
         "period_s",
         "rejects",
@@ -165,6 +167,9 @@ class ReferenceDrive(DriveParameters):
         self.resets_refused = 0
         self.e2e_consecutive = 0
         self.applied_torque_nm = 0.0
+        #: told (drive, judged at, last valid command) when the command watchdog trips:
+        #: the runtime's account of whose silence it was (None: nobody listens)
+        self.on_watchdog: Callable[[ReferenceDrive, float, float], None] | None = None
         # Alive counters: heartbeat, emergency, parameter response, then the modulus;
         # the status frame's (one per cycle) is a slot of its own
         self._ctr = [0, 0, 0, counter_modulus]
@@ -426,6 +431,8 @@ class ReferenceDrive(DriveParameters):
             and limits.watchdog_expired(now_s, self._last_valid_s, self._watchdog_s)
         ):
             self._fault(FaultBits.WATCHDOG, now_s)
+            if self.on_watchdog is not None:
+                self.on_watchdog(self, now_s, self._last_valid_s)
 
     def _heartbeat_due(self, now_s: float) -> None:
         self.send_heartbeat()

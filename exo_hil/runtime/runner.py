@@ -205,6 +205,33 @@ def _last_error(log_path: Path, *, errors_only: bool = False) -> str:
     return (errors or lines or ["(no output)"])[-1].strip().removeprefix("exo-hil: error: ")
 
 
+#: the virtual exoskeleton's warnings relayed into a session's output, at most
+MAX_RELAYED = 20
+
+
+def _relay_warnings(peer: _Peer, recorder: SessionRecorder | NullRecorder, t_ns: int) -> None:
+    """The spawned virtual exoskeleton's warnings and errors so far (its account of a
+    watchdog trip, of rejected frames, of physics running late) into this session's
+    log (``/events``) and stderr: its own output is a temporary file, gone with it."""
+    try:
+        text = peer.log_path.read_text(encoding="utf-8", errors="replace")
+    except OSError as err:
+        log.warning("the virtual exoskeleton's output %s: %s", peer.log_path, err.strerror)
+        return
+    lines = [
+        line.removeprefix("exo-hil: ")
+        for line in text.splitlines()
+        if line.startswith(("exo-hil: WARNING: ", "exo-hil: ERROR: ", "exo-hil: CRITICAL: "))
+    ]
+    if len(lines) > MAX_RELAYED:
+        more = len(lines) - MAX_RELAYED
+        lines = [*lines[: MAX_RELAYED - 1], f"... and {more + 1} more warnings (not shown)"]
+    for line in lines:
+        log.warning("virtual exoskeleton: %s", line)
+        level = "warning" if line.startswith(("WARNING", "...")) else "error"
+        recorder.event(t_ns, level, f"virtual exoskeleton: {line}")
+
+
 def _how_it_ended(code: int) -> str:
     if code < 0:
         try:
@@ -436,6 +463,8 @@ def run_session(
                 result = session.run()
             if on_finish is not None:
                 on_finish(session)
+            if peer is not None:
+                _relay_warnings(peer, recorder, session.now_ns())
             died = _peer_died(peer, result.exit_code != 0) if peer is not None else None
             if died is not None and result.exit_code != 0:
                 # "no status from drive(s) within 250 ms" because their process is gone

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import itertools
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -546,3 +548,113 @@ def test_a_silent_master_trips_the_watchdog_though_the_drive_process_was_held_up
         master.sync()
         exo.poll(0.0)
         assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
+
+
+_TRIP = re.compile(
+    r"drive (\d+): command watchdog tripped at [\d.]+ s \(wall clock [\d.]+\): no valid command "
+    r"for ([\d.]+) ms \(timeout ([\d.]+) ms; the last one arrived at [\d.]+ s\); frames waited "
+    r"up to ([\d.]+) ms for this process"
+)
+
+
+def _trips(caplog: pytest.LogCaptureFixture) -> dict[int, tuple[float, float, float]]:
+    """drive -> (silence, timeout, longest wait) [ms], from the drives' warnings."""
+    out = {}
+    for rec in caplog.records:
+        m = _TRIP.search(rec.getMessage())
+        if m and rec.name == "firmware_sim.exoskeleton":
+            out[int(m[1])] = (float(m[2]), float(m[3]), float(m[4]))
+    return out
+
+
+def test_a_watchdog_trip_says_the_master_was_silent_and_this_process_was_not_held_up(
+    codec: Codec, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A realtime trip is explained where it happens, on the drives' side: the silence
+    it judged and the longest a frame waited for this process (a few ms at most here:
+    the master alone was silent)."""
+    with _real_clock_rig(codec, "fw-trip-says") as (master, exo):
+        _enabled_for_a_while(master, exo)
+        time.sleep(0.040)
+        caplog.set_level("WARNING", logger="firmware_sim.exoskeleton")
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        exo.poll(0.0)
+    trips = _trips(caplog)
+    assert set(trips) == set(NODES), caplog.text
+    for silence, timeout, waited in trips.values():
+        assert timeout == 20.0
+        assert silence >= 40.0
+        assert waited < silence / 2  # the frames were read as they came
+
+
+def test_a_watchdog_trip_says_when_frames_waited_for_the_drives_process(
+    codec: Codec, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The drives' process is held up while its master sends for 30 ms, then falls
+    silent for 30 ms (a real trip): the warning's longest wait shows this process was
+    held up too, by as long as the whole stall."""
+    with _real_clock_rig(codec, "fw-trip-held") as (master, exo):
+        _enabled_for_a_while(master, exo)
+        end = time.monotonic() + 0.030
+        while time.monotonic() < end:
+            master.command(CW.ENABLE, ARM)
+            master.sync()
+            time.sleep(0.001)
+        time.sleep(0.030)
+        caplog.set_level("WARNING", logger="firmware_sim.exoskeleton")
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        exo.poll(0.0)
+    trips = _trips(caplog)
+    assert set(trips) == set(NODES), caplog.text
+    for silence, _, waited in trips.values():
+        assert 25.0 <= silence < 50.0  # the silence after the commands, not the stall
+        assert waited >= 55.0  # the first frames of the stall waited through all of it
+
+
+def test_lockstep_drives_say_nothing_of_a_watchdog_trip(
+    codec: Codec, caplog: pytest.LogCaptureFixture
+) -> None:
+    """In lockstep the drives' clock is the master's SYNCs: a trip is the master's log's
+    own to explain (its cycles are the drives' time), and nothing is told."""
+    with _rig(codec, "fw-trip-lockstep", clock="lockstep") as (master, exo, _, _):
+        master.command(CW.READY)
+        master.command(CW.ENABLE, ARM)
+        with caplog.at_level("WARNING", logger="firmware_sim.exoskeleton"):
+            for _ in range(30):  # SYNCs and no command: 30 ms of silence
+                master.sync()
+                exo.poll(0.0)
+        assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
+    assert not _trips(caplog) and "watchdog" not in caplog.text
+
+
+def test_the_time_before_the_serving_loop_runs_no_period_late(
+    codec: Codec, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Realtime drives built, then 200 ms before they serve (their process locking its
+    memory): the physics starts with the serving, with no burst of late periods and no
+    warning of one; polled without run(), the same 200 ms are late periods (the check
+    can fail)."""
+    for served in (True, False):
+        caplog.clear()
+        with _rig(codec, f"fw-serve-{served}") as (_, exo, fake, _):
+            fake.t += 0.200
+            with caplog.at_level("WARNING", logger="firmware_sim.exoskeleton"):
+                if served:
+                    stop = threading.Event()
+                    poll = exo.poll
+
+                    def once(timeout_s: float = 0.0, poll=poll, stop=stop) -> int:  # type: ignore[no-untyped-def]
+                        stop.set()
+                        return poll(0.0)
+
+                    monkeypatch.setattr(exo, "poll", once)
+                    exo.run(stop)
+                else:
+                    exo.poll(0.0)
+            late = [r for r in caplog.records if "periods late" in r.getMessage()]
+            if served:
+                assert exo.ticks == 0 and not late, caplog.text
+            else:
+                assert exo.ticks > 0 and late

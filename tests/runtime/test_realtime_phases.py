@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -206,3 +207,12 @@ def test_a_master_stall_with_a_watchdog_fault_audits_clean(
     assert analysis.violations == 0, [
         (a.joint, a.violations_applied) for a in analysis.audit if a.violations_applied
     ]
+    # the drives' own account of the trip reaches the session's log: the master's
+    # silence, judged by them (its log, stamped with its cycles, cannot tell it)
+    from exo_hil.log import events
+
+    told = [e.message for e in events.read(read_log(path)) if "watchdog tripped" in e.message]
+    assert told, [e.message for e in events.read(read_log(path))]
+    for line in told:
+        m = re.search(r"virtual exoskeleton: WARNING: .*no valid command for ([\d.]+) ms", line)
+        assert m and float(m[1]) > 20.0, line
