@@ -32,7 +32,10 @@ Rows:
   once took 17-19 ms of a 19 ms cycle: the first matrix product under ``mlockall``).
 - ``floor``: the machine's own realtime floor, before and after the realtime
   sessions: a trivial 1 kHz loop with 120 µs of work on the realtime clock's
-  sleep-then-spin schedule, plain and with SCHED_FIFO and one core. Realtime figures
+  sleep-then-spin schedule, plain and with SCHED_FIFO and one core, and two such
+  loops at once in two processes (``two loops``: both vCPUs busy, as a session's
+  master and drives keep them; on this VM the steal time of a whole session has been
+  ten times that of the one-loop floor measured a minute before). Realtime figures
   are comparable only next to it (a VM on a shared host loses the CPU for
   milliseconds at a time).
 
@@ -462,6 +465,41 @@ def floor_loop(seconds: float, work_s: float = 120e-6, *, realtime: bool = False
     )
 
 
+def _floor_child(seconds: float, ready: Any, out: Any) -> None:
+    ready.set()
+    out.put(floor_loop(seconds))
+
+
+def floor_two_loops(seconds: float, child: Any = _floor_child) -> str:
+    """The floor with both vCPUs loaded as a session loads them: the trivial loop in
+    this process and a second one in another at once (a session's master and drives;
+    the hypervisor takes more from a guest that keeps both vCPUs busy). Both rows."""
+    import multiprocessing
+    import queue
+
+    ctx = multiprocessing.get_context("spawn")
+    out, ready = ctx.Queue(), ctx.Event()
+    other = ctx.Process(target=child, args=(seconds, ready, out), daemon=True)
+    other.start()
+    try:
+        if not ready.wait(60.0):
+            return "not measured: the second loop's process did not start within 60 s"
+        mine = floor_loop(seconds)
+        deadline = time.monotonic() + seconds + 30.0
+        while True:
+            try:
+                theirs = out.get(timeout=0.5)
+                break
+            except queue.Empty:
+                if not other.is_alive() or time.monotonic() > deadline:
+                    return f"{mine}; the second loop gave no row (exit code {other.exitcode})"
+    finally:
+        other.join(5.0)
+        if other.is_alive():
+            other.kill()
+    return f"{mine}\n  the second loop at once:    {theirs}"
+
+
 def realtime_row(name: str, res: SessionResult, wall: float) -> str:
     cycles = max(res.cycles, 1)
     return (
@@ -687,6 +725,7 @@ def main() -> int:
         floor_s = min(10.0, args.realtime_s)
         print(f"floor before, plain:         {floor_loop(floor_s)}", flush=True)
         print(f"floor before, FIFO one core: {floor_loop(floor_s, realtime=True)}", flush=True)
+        print(f"floor before, two loops:     {floor_two_loops(floor_s)}", flush=True)
         for session in sessions:
             config, overrides = REALTIME_SESSIONS[session]
             for name in variants:
@@ -709,6 +748,7 @@ def main() -> int:
                 print(f"  {longest_cycles(rt_log)}", flush=True)
         print(f"floor after, plain:          {floor_loop(floor_s)}", flush=True)
         print(f"floor after, FIFO one core:  {floor_loop(floor_s, realtime=True)}", flush=True)
+        print(f"floor after, two loops:      {floor_two_loops(floor_s)}", flush=True)
         print(
             "targets: jitter p99 ≤ 200 µs, overruns ≤ 0.1 % (or ≤ 1.5× / + 0.1 points of the floor)"
         )
