@@ -1,7 +1,7 @@
 """Every test uses a private installation key, never the user's (``EXOHIL_KEY_FILE``),
 and the ``vbus_dir`` fixture gives a test a private exovcan directory.
 
-The ``slow`` marker: ``pytest -m "not slow"`` is the quick loop (under a minute on 2
+The ``slow`` marker: ``pytest -m "not slow"`` is the quick loop (a minute or so on 2
 cores), ``pytest`` the whole suite. A test is slow when it starts another process
 (the exovcan broker, the virtual exoskeleton, a Dask cluster, a VM), or runs long in
 process (over about 0.3 s on a loaded 2-core machine). It is marked so by one of:
