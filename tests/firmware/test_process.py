@@ -567,6 +567,20 @@ def _trips(caplog: pytest.LogCaptureFixture) -> dict[int, tuple[float, float, fl
     return out
 
 
+def _command_then_trips(
+    master: Master, exo: VirtualExoskeleton, caplog: pytest.LogCaptureFixture
+) -> dict[int, tuple[float, float, float]]:
+    """After a silence: one command and SYNC, the drives' poll that judges the
+    silence, and their trip warnings (every drive must have told one)."""
+    caplog.set_level("WARNING", logger="firmware_sim.exoskeleton")
+    master.command(CW.ENABLE, ARM)
+    master.sync()
+    exo.poll(0.0)
+    trips = _trips(caplog)
+    assert set(trips) == set(NODES), caplog.text
+    return trips
+
+
 def test_a_watchdog_trip_says_the_master_was_silent_and_this_process_was_not_held_up(
     codec: Codec, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -576,12 +590,7 @@ def test_a_watchdog_trip_says_the_master_was_silent_and_this_process_was_not_hel
     with _real_clock_rig(codec, "fw-trip-says") as (master, exo):
         _enabled_for_a_while(master, exo)
         time.sleep(0.040)
-        caplog.set_level("WARNING", logger="firmware_sim.exoskeleton")
-        master.command(CW.ENABLE, ARM)
-        master.sync()
-        exo.poll(0.0)
-    trips = _trips(caplog)
-    assert set(trips) == set(NODES), caplog.text
+        trips = _command_then_trips(master, exo, caplog)
     for silence, timeout, waited in trips.values():
         assert timeout == 20.0
         assert silence >= 40.0
@@ -602,12 +611,7 @@ def test_a_watchdog_trip_says_when_frames_waited_for_the_drives_process(
             master.sync()
             time.sleep(0.001)
         time.sleep(0.030)
-        caplog.set_level("WARNING", logger="firmware_sim.exoskeleton")
-        master.command(CW.ENABLE, ARM)
-        master.sync()
-        exo.poll(0.0)
-    trips = _trips(caplog)
-    assert set(trips) == set(NODES), caplog.text
+        trips = _command_then_trips(master, exo, caplog)
     for silence, _, waited in trips.values():
         assert 25.0 <= silence < 50.0  # the silence after the commands, not the stall
         assert waited >= 55.0  # the first frames of the stall waited through all of it
