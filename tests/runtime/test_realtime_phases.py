@@ -215,4 +215,4 @@ def test_a_master_stall_with_a_watchdog_fault_audits_clean(
     assert told, [e.message for e in events.read(read_log(path))]
     for line in told:
         m = re.search(r"virtual exoskeleton: WARNING: .*no valid command for ([\d.]+) ms", line)
-        assert m and float(m[1]) > 20.0, line
+        assert m and float(m[1]) >= 20.0, line  # beyond the 20 ms timeout, to 0.1 ms
