@@ -615,8 +615,16 @@ class V1Session:
         )
 
     def timing(
-        self, t_ns: int, cycle: int, phase: str, cycle_s: float, late_s: float, overruns: int
+        self,
+        t_ns: int,
+        cycle: int,
+        phase: str,
+        cycle_s: float,
+        late_s: float,
+        overruns: int,
+        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
     ) -> None:
+        """v1's ``/timing`` (it had no parts of the cycle: ``parts`` is dropped)."""
         self.rec.record_json(
             "/timing",
             t_ns,

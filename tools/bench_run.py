@@ -511,7 +511,8 @@ def realtime_row(name: str, res: SessionResult, wall: float) -> str:
 
 def longest_cycles(log_path: Path, count: int = 3) -> str:
     """The ``count`` longest cycles of a session log (``/timing``) with the controller's
-    step in each (``/controller``'s solve time, same cycle), longest first."""
+    step in each (``/controller``'s solve time, same cycle) and where the cycle's time
+    went (``/timing``'s parts: statuses read, control, slot wait, log), longest first."""
     from exo_hil.log import controller as controller_channel
     from exo_hil.log import timing as timing_channel
     from exo_hil.log.file import read_log
@@ -532,9 +533,12 @@ def longest_cycles(log_path: Path, count: int = 3) -> str:
     for i in order:
         k = int(ts.cycle[i])
         step = f"{steps[k] * 1e3:.2f} ms" if k in steps else "none logged"
+        where = ", ".join(
+            f"{name} {getattr(ts, f'{name}_s')[i] * 1e3:.2f}" for name in timing_channel.PARTS
+        )
         parts.append(
             f"{ts.cycle_time_s[i] * 1e3:.1f} ms at {(int(ts.t_ns[i]) - t0) / 1e9:.2f} s "
-            f"({ts.phase[i]}; controller step {step})"
+            f"({ts.phase[i]}; controller step {step}; {where} ms)"
         )
     return "longest cycles: " + ", ".join(parts)
 

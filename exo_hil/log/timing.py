@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,8 +22,12 @@ def schema_data() -> bytes:
     return project_schema("timing")
 
 
-#: cycle (fixed64, 1), cycle time (double, 3), jitter (double, 4), overruns (fixed64, 5)
-_FIXED = struct.Struct("<BQBdBdBQ")
+#: cycle (fixed64, 1), cycle time (double, 3), jitter (double, 4), overruns (fixed64, 5),
+#: the parts: read, control, slot, log (double, 6-9)
+_FIXED = struct.Struct("<BQBdBdBQBdBdBdBd")
+
+#: where a cycle's time went (``/timing``'s read_s, control_s, slot_s, log_s) [s]
+PARTS = ("read", "control", "slot", "log")
 
 
 class TimingEncoder:
@@ -33,13 +38,24 @@ class TimingEncoder:
         self._phases: dict[str, bytes] = {}
 
     def encode(
-        self, cycle: int, phase: str, cycle_time_s: float, jitter_s: float, overruns: int
+        self,
+        cycle: int,
+        phase: str,
+        cycle_time_s: float,
+        jitter_s: float,
+        overruns: int,
+        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
     ) -> bytes:
-        """One message."""
+        """One message; ``parts`` are the cycle's :data:`PARTS` [s]."""
         tail = self._phases.get(phase)
         if tail is None:
             tail = self._phases[phase] = wire.string_field(2, phase)
-        return _FIXED.pack(0x09, cycle, 0x19, cycle_time_s, 0x21, jitter_s, 0x29, overruns) + tail
+        read, control, slot, logged = parts
+        fixed = _FIXED.pack(
+            0x09, cycle, 0x19, cycle_time_s, 0x21, jitter_s, 0x29, overruns,
+            0x31, read, 0x39, control, 0x41, slot, 0x49, logged,
+        )  # fmt: skip
+        return fixed + tail
 
 
 @dataclass
@@ -52,16 +68,26 @@ class TimingSeries:
     cycle_time_s: NDArray[np.float64]
     jitter_s: NDArray[np.float64]
     overruns: NDArray[np.int64]
+    #: where each cycle's time went (:data:`PARTS`; 0 in logs from before them) [s]
+    read_s: NDArray[np.float64]
+    control_s: NDArray[np.float64]
+    slot_s: NDArray[np.float64]
+    log_s: NDArray[np.float64]
+
+
+def _parts(m: Any) -> tuple[float, float, float, float]:
+    parts: tuple[float, float, float, float] = (m.read_s, m.control_s, m.slot_s, m.log_s)
+    return parts
 
 
 def read(log: SessionLog) -> TimingSeries:
     """Every ``/timing`` message (damaged ones counted in ``log.undecodable``)."""
     cls = message_class(SCHEMA_NAME, schema_data())
     rows = [
-        (t_ns, m.cycle, m.phase, m.cycle_time_s, m.jitter_s, m.overruns)
+        (t_ns, m.cycle, m.phase, m.cycle_time_s, m.jitter_s, m.overruns, *_parts(m))
         for t_ns, m in log.decoded(TOPIC, cls)
     ]
-    cols = list(zip(*rows, strict=True)) if rows else [()] * 6
+    cols = list(zip(*rows, strict=True)) if rows else [()] * 10
     return TimingSeries(
         t_ns=np.array(cols[0], dtype=np.int64),
         cycle=np.array(cols[1], dtype=np.int64),
@@ -69,4 +95,8 @@ def read(log: SessionLog) -> TimingSeries:
         cycle_time_s=np.array(cols[3], dtype=float),
         jitter_s=np.array(cols[4], dtype=float),
         overruns=np.array(cols[5], dtype=np.int64),
+        read_s=np.array(cols[6], dtype=float),
+        control_s=np.array(cols[7], dtype=float),
+        slot_s=np.array(cols[8], dtype=float),
+        log_s=np.array(cols[9], dtype=float),
     )

@@ -423,10 +423,18 @@ class SessionRecorder(can.Listener):
         self.messages += 1
 
     def timing(
-        self, t_ns: int, cycle: int, phase: str, cycle_time_s: float, jitter_s: float, overruns: int
+        self,
+        t_ns: int,
+        cycle: int,
+        phase: str,
+        cycle_time_s: float,
+        jitter_s: float,
+        overruns: int,
+        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
     ) -> None:
-        """Write one ``/timing`` message (the end of a cycle: a failed write raises here)."""
-        data = self._timing.encode(cycle, phase, cycle_time_s, jitter_s, overruns)
+        """Write one ``/timing`` message (the end of a cycle: a failed write raises here);
+        ``parts``: where the cycle's time went (:data:`exo_hil.log.timing.PARTS`) [s]."""
+        data = self._timing.encode(cycle, phase, cycle_time_s, jitter_s, overruns, parts)
         self._log_timing(data, t_ns)
         self.messages += 1
         if self._live:
@@ -544,7 +552,14 @@ class NullRecorder(can.Listener):
         """Drop the record."""
 
     def timing(
-        self, t_ns: int, cycle: int, phase: str, cycle_time_s: float, jitter_s: float, overruns: int
+        self,
+        t_ns: int,
+        cycle: int,
+        phase: str,
+        cycle_time_s: float,
+        jitter_s: float,
+        overruns: int,
+        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
     ) -> None:
         """Drop the record."""
 

@@ -19,6 +19,7 @@ result's exit code says why.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import time
@@ -96,9 +97,12 @@ class Session(BringUp, Shutdown):
     """
 
     def _step(self, ref: Reference, ref_next_dq: FloatArray, t_s: float) -> None:
-        """One control cycle: SYNC, statuses, controller, command."""
+        """One control cycle: SYNC, statuses, controller, command; the times each part
+        ended go to :attr:`_marks` (statuses read, command sent, next SYNC sent)."""
+        marks = self._marks
         self._sync_and_read()
         self._require_enabled()
+        marks[0] = time.perf_counter()
         obs = Observation(
             t_s=t_s,
             q_rad=self._last_q.copy(),
@@ -137,9 +141,12 @@ class Session(BringUp, Shutdown):
         if self.clock.overlaps_sync:
             self.master.send_torques(cmd, ControlWord.ENABLE, then_sync=True)
             self._sync_pending = True
+            marks[1] = marks[2] = time.perf_counter()
         else:
             self.master.send_torques(cmd, ControlWord.ENABLE)
+            marks[1] = time.perf_counter()
             self._start_cycle()
+            marks[2] = time.perf_counter()
         self._log_cycle(t_s, obs, u, solve_s)
 
     def _log_cycle(self, t_s: float, obs: Observation, u: FloatArray, solve_s: float) -> None:
@@ -185,15 +192,34 @@ class Session(BringUp, Shutdown):
             )
         return self._psi_found
 
-    def _timing(self, late_s: float, cycle_s: float) -> None:
+    def _timing(self, started: float, ended: float, cycle: int) -> None:
+        """Cycle ``cycle``'s ``/timing``: it ran from ``started`` to ``ended``
+        (``perf_counter``), its parts ended at :attr:`_marks`."""
+        read_at, sent_at, synced_at = self._marks
+        cycle_s = ended - started
+        parts = (read_at - started, sent_at - read_at, synced_at - sent_at, ended - synced_at)
+        if cycle_s > self.longest[0]:
+            self.longest = (cycle_s, parts)
+        jitter = self.clock.stats.jitter_s
         self.recorder.timing(
-            self.now_ns(),
-            self.cycle,
+            self.now_ns(cycle),
+            cycle,
             self.phase,
-            float(cycle_s),
-            float(late_s),
+            cycle_s,
+            jitter[-1] if jitter else 0.0,
             self.clock.stats.overruns,
+            parts,
         )
+
+    def _timing_of_a_stop(self, started: float, cycle: int) -> None:
+        """The ``/timing`` of a cycle that ended in a stop (a fault seen in its statuses,
+        a status timeout, a controller fault): the parts it finished, and the rest of its
+        time in the part it stopped in, so the stop's own cycle is explained too."""
+        ended = time.perf_counter()
+        self._marks = [m if m >= started else ended for m in self._marks]
+        # a log that cannot be written is the stop's to report, not this record's
+        with contextlib.suppress(Exception):
+            self._timing(started, ended, cycle)
 
     def _follow(self, refs: ReferenceRows, cycles: int) -> None:
         """Run ``cycles`` cycles along ``refs``."""
@@ -205,12 +231,14 @@ class Session(BringUp, Shutdown):
                 raise SessionInterrupted("interrupted: safe stop")
             t = k * period
             t_cycle = time.perf_counter()
+            number = self.cycle + 1  # this cycle's (its statuses read count it)
             ref, dq_next = refs.at(k)
-            self._step(ref, dq_next, t)
-            self._timing(
-                self.clock.stats.jitter_s[-1] if self.clock.stats.jitter_s else 0.0,
-                time.perf_counter() - t_cycle,
-            )
+            try:
+                self._step(ref, dq_next, t)
+            except Exception:
+                self._timing_of_a_stop(t_cycle, number)
+                raise
+            self._timing(t_cycle, time.perf_counter(), self.cycle)
             if self.phase == "run":
                 self.result.run_cycles += 1
                 if self.progress is not None and k % 100 == 0:

@@ -122,6 +122,11 @@ class SessionCycle:
         #: event), raised at the next cycle so that it ends in a safe stop
         self._stop_reason: ExoHilError | None = None
         self._sync_pending = False
+        #: when the current cycle's statuses were read, its command sent and the next
+        #: SYNC sent (``perf_counter``): where its time went, in ``/timing``
+        self._marks = [0.0, 0.0, 0.0]
+        #: the longest cycle logged so far: its time and its parts (``/timing``'s) [s]
+        self.longest: tuple[float, tuple[float, float, float, float]] = (0.0, (0.0,) * 4)
         #: per joint, the settings digest of the values read back (None: not yet read)
         self._digests: list[int] | None = None
         self._init_monitor()
@@ -156,10 +161,11 @@ class SessionCycle:
         if self._echo_on and self.echo is not None:
             self.echo.check(statuses, cast(Any, self.master).last_command_counter)
 
-    def now_ns(self) -> int:
-        """Log time: the session start plus the time of the current cycle's period (in
-        realtime the periods lost to overruns count too)."""
-        return self._t0_ns + round((self.cycle + self.clock.skipped) * self.period_s * 1e9)
+    def now_ns(self, cycle: int | None = None) -> int:
+        """Log time: the session start plus the time of the current cycle's period, or
+        of ``cycle``'s (in realtime the periods lost to overruns count too)."""
+        k = self.cycle if cycle is None else cycle
+        return self._t0_ns + round((k + self.clock.skipped) * self.period_s * 1e9)
 
     def event(self, level: str, message: str, *, echo: bool = True) -> None:
         """Record an event in the log, the result and (``echo``) the Python log.

@@ -52,7 +52,14 @@ class Recorder(Protocol):
     ) -> None: ...
 
     def timing(
-        self, t_ns: int, cycle: int, phase: str, cycle_time_s: float, jitter_s: float, overruns: int
+        self,
+        t_ns: int,
+        cycle: int,
+        phase: str,
+        cycle_time_s: float,
+        jitter_s: float,
+        overruns: int,
+        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
     ) -> None: ...
 
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None: ...

@@ -11,8 +11,17 @@ import numpy as np
 
 from exo_hil.can.messages import ControlWord, DriveState, FaultBits, Param, StopReason
 from exo_hil.errors import DriveFaultError, ExoHilError, StatusTimeoutError
+from exo_hil.log import timing
 from exo_hil.metrics import chatter, rms_error
 from exo_hil.runtime.session_cycle import SessionCycle
+
+#: how a stop names the parts of a cycle (``/timing``'s, :data:`timing.PARTS`)
+_PART_NAMES = {
+    "read": "in reading the drives' statuses",
+    "control": "in the control law and its command",
+    "slot": "waiting for the next slot",
+    "log": "logging",
+}
 
 
 class Shutdown(SessionCycle):
@@ -91,9 +100,17 @@ class Shutdown(SessionCycle):
         watchdog = any(FaultBits.WATCHDOG in f for f in self._faults)
         if not (isinstance(err, DriveFaultError) and watchdog and stats.overruns):
             return ""
+        longest, parts = self.longest
+        where = ""
+        if longest > 0.0:
+            most = max(range(len(parts)), key=parts.__getitem__)
+            where = (
+                f", its longest cycle {longest * 1e3:.1f} ms, {parts[most] * 1e3:.1f} ms of "
+                f"it {_PART_NAMES[timing.PARTS[most]]}"
+            )
         return (
             f" (the master had lost {self.clock.skipped} periods to {stats.overruns} "
-            f"overruns: this host did not keep the {self.period_s * 1e3:g} ms period; "
+            f"overruns{where}: this host did not keep the {self.period_s * 1e3:g} ms period; "
             "try a quieter machine, a longer timing.period_s or --clock lockstep)"
         )
 

@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -131,6 +132,24 @@ def test_the_project_channels_read_back_what_the_session_did(
     last = drives_channel.last(log)
     assert last is not None and last.drive_clamps == result.drive_clamps
     assert last.node == [1, 2, 3, 4, 5] and len(last.state) == 5
+
+
+def test_timing_says_where_each_cycle_went(default_log: tuple[Path, SessionResult]) -> None:
+    """``/timing``'s parts of a lockstep cycle: each >= 0, together its cycle time,
+    no slot wait (the SYNC leaves with the command), and the control part holds the
+    law's own step (``/controller``'s solve time, same cycle)."""
+    path, _ = default_log
+    log = read_log(path)
+    ts = timing_channel.read(log)
+    parts = np.stack([getattr(ts, f"{name}_s") for name in timing_channel.PARTS])
+    assert parts.shape == (4, len(ts.cycle)) and (parts >= 0.0).all()
+    assert np.allclose(parts.sum(axis=0), ts.cycle_time_s, rtol=1e-9, atol=1e-12)
+    assert (ts.slot_s == 0.0).all()
+    assert (ts.read_s > 0.0).all() and (ts.control_s > 0.0).all() and (ts.log_s > 0.0).all()
+    control = dict(zip(ts.cycle.tolist(), ts.control_s.tolist(), strict=True))
+    steps = [controller_channel.record(t, data) for t, data in log.raw("/controller")]
+    assert sum(r.cycle in control for r in steps) >= len(control) - 1
+    assert all(control[r.cycle] >= r.solve_time_s for r in steps if r.cycle in control)
 
 
 def test_the_shipped_layout_is_the_layout_of_example3() -> None:

@@ -6,6 +6,7 @@ import re
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from exo_hil.config import load_config
@@ -132,9 +133,25 @@ def test_a_watchdog_after_the_masters_overruns_names_the_host_as_the_likely_caus
 
     clock = RealtimeClock(0.001)
     clock.stats.overruns, clock.skipped = 3, 41
-    fake = SimpleNamespace(clock=clock, period_s=0.001, _faults=[FaultBits(0), FaultBits.WATCHDOG])
+    fake = SimpleNamespace(
+        clock=clock,
+        period_s=0.001,
+        _faults=[FaultBits(0), FaultBits.WATCHDOG],
+        longest=(0.0, (0.0,) * 4),
+    )
     hint = Session._stall_hint(fake, DriveFaultError("drive 2 went to FAULT"))  # type: ignore[arg-type]
     assert "lost 41 periods to 3 overruns" in hint and "1 ms period" in hint
+    assert "longest cycle" not in hint  # none logged yet
+    # with cycles logged: the longest, and the part of it that took the most
+    for parts, where in [
+        ((0.0011, 0.0002, 0.0001, 0.0215), "of it logging"),
+        ((0.0201, 0.0002, 0.0001, 0.0025), "of it in reading the drives' statuses"),
+        ((0.0001, 0.0210, 0.0001, 0.0017), "of it in the control law and its command"),
+        ((0.0001, 0.0002, 0.0219, 0.0007), "of it waiting for the next slot"),
+    ]:
+        fake.longest = (sum(parts), parts)
+        hint = Session._stall_hint(fake, DriveFaultError("x"))  # type: ignore[arg-type]
+        assert f"longest cycle 22.9 ms, {max(parts) * 1e3:.1f} ms {where}" in hint, hint
     # no hint without overruns, for another fault, or for another error
     clock.stats.overruns = 0
     assert Session._stall_hint(fake, DriveFaultError("x")) == ""  # type: ignore[arg-type]
@@ -216,3 +233,13 @@ def test_a_master_stall_with_a_watchdog_fault_audits_clean(
     for line in told:
         m = re.search(r"virtual exoskeleton: WARNING: .*no valid command for ([\d.]+) ms", line)
         assert m and float(m[1]) >= 20.0, line  # beyond the 20 ms timeout, to 0.1 ms
+    # and the master's /timing says where in its cycle the 40 ms went
+    from exo_hil.log import timing
+
+    ts = timing.read(read_log(path))
+    k = int(np.argmax(ts.cycle_time_s))
+    parts = {name: float(getattr(ts, f"{name}_s")[k]) for name in timing.PARTS}
+    assert ts.cycle_time_s[k] >= 0.038, parts
+    stalled = "control" if where == "controller" else "read"
+    assert parts[stalled] >= 0.038, parts
+    assert sum(parts.values()) - parts[stalled] < 0.010, parts
