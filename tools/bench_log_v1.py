@@ -623,8 +623,9 @@ class V1Session:
         late_s: float,
         overruns: int,
         parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        cpu_s: float = 0.0,
     ) -> None:
-        """v1's ``/timing`` (it had no parts of the cycle: ``parts`` is dropped)."""
+        """v1's ``/timing`` (it had no parts of the cycle: ``parts``, ``cpu_s`` dropped)."""
         self.rec.record_json(
             "/timing",
             t_ns,

@@ -512,7 +512,9 @@ def realtime_row(name: str, res: SessionResult, wall: float) -> str:
 def longest_cycles(log_path: Path, count: int = 3) -> str:
     """The ``count`` longest cycles of a session log (``/timing``) with the controller's
     step in each (``/controller``'s solve time, same cycle) and where the cycle's time
-    went (``/timing``'s parts: statuses read, control, slot wait, log), longest first."""
+    went (``/timing``'s parts: statuses read, control, slot wait, log; in realtime the
+    processor time too: a long cycle with little of it was held off the processor),
+    longest first."""
     from exo_hil.log import controller as controller_channel
     from exo_hil.log import timing as timing_channel
     from exo_hil.log.file import read_log
@@ -536,6 +538,8 @@ def longest_cycles(log_path: Path, count: int = 3) -> str:
         where = ", ".join(
             f"{name} {getattr(ts, f'{name}_s')[i] * 1e3:.2f}" for name in timing_channel.PARTS
         )
+        if ts.cpu_s[i] > 0.0:  # realtime: how much of it the process was on a processor
+            where += f" ms; on the processor {ts.cpu_s[i] * 1e3:.2f}"
         parts.append(
             f"{ts.cycle_time_s[i] * 1e3:.1f} ms at {(int(ts.t_ns[i]) - t0) / 1e9:.2f} s "
             f"({ts.phase[i]}; controller step {step}; {where} ms)"

@@ -23,8 +23,8 @@ def schema_data() -> bytes:
 
 
 #: cycle (fixed64, 1), cycle time (double, 3), jitter (double, 4), overruns (fixed64, 5),
-#: the parts: read, control, slot, log (double, 6-9)
-_FIXED = struct.Struct("<BQBdBdBQBdBdBdBd")
+#: the parts: read, control, slot, log (double, 6-9), the processor time (double, 10)
+_FIXED = struct.Struct("<BQBdBdBQBdBdBdBdBd")
 
 #: where a cycle's time went (``/timing``'s read_s, control_s, slot_s, log_s) [s]
 PARTS = ("read", "control", "slot", "log")
@@ -45,15 +45,17 @@ class TimingEncoder:
         jitter_s: float,
         overruns: int,
         parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        cpu_s: float = 0.0,
     ) -> bytes:
-        """One message; ``parts`` are the cycle's :data:`PARTS` [s]."""
+        """One message; ``parts`` are the cycle's :data:`PARTS`, ``cpu_s`` the thread's
+        processor time since the last message (realtime; 0: not measured) [s]."""
         tail = self._phases.get(phase)
         if tail is None:
             tail = self._phases[phase] = wire.string_field(2, phase)
         read, control, slot, logged = parts
         fixed = _FIXED.pack(
             0x09, cycle, 0x19, cycle_time_s, 0x21, jitter_s, 0x29, overruns,
-            0x31, read, 0x39, control, 0x41, slot, 0x49, logged,
+            0x31, read, 0x39, control, 0x41, slot, 0x49, logged, 0x51, cpu_s,
         )  # fmt: skip
         return fixed + tail
 
@@ -73,10 +75,14 @@ class TimingSeries:
     control_s: NDArray[np.float64]
     slot_s: NDArray[np.float64]
     log_s: NDArray[np.float64]
+    #: realtime: the thread's processor time since the previous message (0: lockstep) [s]
+    cpu_s: NDArray[np.float64]
 
 
-def _parts(m: Any) -> tuple[float, float, float, float]:
-    parts: tuple[float, float, float, float] = (m.read_s, m.control_s, m.slot_s, m.log_s)
+def _parts(m: Any) -> tuple[float, float, float, float, float]:
+    parts: tuple[float, float, float, float, float] = (
+        m.read_s, m.control_s, m.slot_s, m.log_s, m.cpu_s,
+    )  # fmt: skip
     return parts
 
 
@@ -87,7 +93,7 @@ def read(log: SessionLog) -> TimingSeries:
         (t_ns, m.cycle, m.phase, m.cycle_time_s, m.jitter_s, m.overruns, *_parts(m))
         for t_ns, m in log.decoded(TOPIC, cls)
     ]
-    cols = list(zip(*rows, strict=True)) if rows else [()] * 10
+    cols = list(zip(*rows, strict=True)) if rows else [()] * 11
     return TimingSeries(
         t_ns=np.array(cols[0], dtype=np.int64),
         cycle=np.array(cols[1], dtype=np.int64),
@@ -99,4 +105,5 @@ def read(log: SessionLog) -> TimingSeries:
         control_s=np.array(cols[7], dtype=float),
         slot_s=np.array(cols[8], dtype=float),
         log_s=np.array(cols[9], dtype=float),
+        cpu_s=np.array(cols[10], dtype=float),
     )

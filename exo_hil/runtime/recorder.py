@@ -431,10 +431,12 @@ class SessionRecorder(can.Listener):
         jitter_s: float,
         overruns: int,
         parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        cpu_s: float = 0.0,
     ) -> None:
         """Write one ``/timing`` message (the end of a cycle: a failed write raises here);
-        ``parts``: where the cycle's time went (:data:`exo_hil.log.timing.PARTS`) [s]."""
-        data = self._timing.encode(cycle, phase, cycle_time_s, jitter_s, overruns, parts)
+        ``parts``: where the cycle's time went (:data:`exo_hil.log.timing.PARTS`),
+        ``cpu_s``: the thread's processor time since the last one (realtime) [s]."""
+        data = self._timing.encode(cycle, phase, cycle_time_s, jitter_s, overruns, parts, cpu_s)
         self._log_timing(data, t_ns)
         self.messages += 1
         if self._live:
@@ -560,6 +562,7 @@ class NullRecorder(can.Listener):
         jitter_s: float,
         overruns: int,
         parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        cpu_s: float = 0.0,
     ) -> None:
         """Drop the record."""
 

@@ -198,8 +198,12 @@ class Session(BringUp, Shutdown):
         read_at, sent_at, synced_at = self._marks
         cycle_s = ended - started
         parts = (read_at - started, sent_at - read_at, synced_at - sent_at, ended - synced_at)
+        cpu_s = 0.0
+        if self._cpu_clock is not None:  # one reading a cycle: 1-2 µs, realtime only
+            cpu_at = self._cpu_clock()
+            cpu_s, self._cpu_at = cpu_at - self._cpu_at, cpu_at
         if cycle_s > self.longest[0]:
-            self.longest = (cycle_s, parts)
+            self.longest = (cycle_s, parts, cpu_s)
         jitter = self.clock.stats.jitter_s
         self.recorder.timing(
             self.now_ns(cycle),
@@ -209,6 +213,7 @@ class Session(BringUp, Shutdown):
             jitter[-1] if jitter else 0.0,
             self.clock.stats.overruns,
             parts,
+            cpu_s,
         )
 
     def _timing_of_a_stop(self, started: float, cycle: int) -> None:
@@ -224,6 +229,8 @@ class Session(BringUp, Shutdown):
     def _follow(self, refs: ReferenceRows, cycles: int) -> None:
         """Run ``cycles`` cycles along ``refs``."""
         period = self.period_s
+        if self._cpu_clock is not None:
+            self._cpu_at = self._cpu_clock()
         for k in range(cycles):
             if self._stop_reason is not None:
                 raise self._stop_reason

@@ -125,8 +125,17 @@ class SessionCycle:
         #: when the current cycle's statuses were read, its command sent and the next
         #: SYNC sent (``perf_counter``): where its time went, in ``/timing``
         self._marks = [0.0, 0.0, 0.0]
-        #: the longest cycle logged so far: its time and its parts (``/timing``'s) [s]
-        self.longest: tuple[float, tuple[float, float, float, float]] = (0.0, (0.0,) * 4)
+        #: the longest cycle logged so far: its time, its parts and its processor time
+        #: (``/timing``'s; the last 0 in lockstep) [s]
+        self.longest: tuple[float, tuple[float, float, float, float], float] = (
+            0.0,
+            (0.0,) * 4,
+            0.0,
+        )
+        #: realtime: this thread's processor clock, and its reading at the last
+        #: ``/timing`` (a cycle held off the processor shows as wall time without it)
+        self._cpu_clock = time.thread_time if cfg.timing.clock == "realtime" else None
+        self._cpu_at = 0.0
         #: per joint, the settings digest of the values read back (None: not yet read)
         self._digests: list[int] | None = None
         self._init_monitor()

@@ -60,6 +60,7 @@ class Recorder(Protocol):
         jitter_s: float,
         overruns: int,
         parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        cpu_s: float = 0.0,
     ) -> None: ...
 
     def event(self, t_ns: int, level: str, message: str, name: str = "exo_hil") -> None: ...

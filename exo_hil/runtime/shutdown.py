@@ -100,7 +100,7 @@ class Shutdown(SessionCycle):
         watchdog = any(FaultBits.WATCHDOG in f for f in self._faults)
         if not (isinstance(err, DriveFaultError) and watchdog and stats.overruns):
             return ""
-        longest, parts = self.longest
+        longest, parts, cpu_s = self.longest
         where = ""
         if longest > 0.0:
             most = max(range(len(parts)), key=parts.__getitem__)
@@ -108,6 +108,8 @@ class Shutdown(SessionCycle):
                 f", its longest cycle {longest * 1e3:.1f} ms, {parts[most] * 1e3:.1f} ms of "
                 f"it {_PART_NAMES[timing.PARTS[most]]}"
             )
+            if cpu_s > 0.0:
+                where += f", {cpu_s * 1e3:.1f} ms of it on the processor"
         return (
             f" (the master had lost {self.clock.skipped} periods to {stats.overruns} "
             f"overruns{where}: this host did not keep the {self.period_s * 1e3:g} ms period; "

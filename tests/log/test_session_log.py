@@ -144,7 +144,7 @@ def test_timing_says_where_each_cycle_went(default_log: tuple[Path, SessionResul
     parts = np.stack([getattr(ts, f"{name}_s") for name in timing_channel.PARTS])
     assert parts.shape == (4, len(ts.cycle)) and (parts >= 0.0).all()
     assert np.allclose(parts.sum(axis=0), ts.cycle_time_s, rtol=1e-9, atol=1e-12)
-    assert (ts.slot_s == 0.0).all()
+    assert (ts.slot_s == 0.0).all() and (ts.cpu_s == 0.0).all()  # (both: realtime only)
     assert (ts.read_s > 0.0).all() and (ts.control_s > 0.0).all() and (ts.log_s > 0.0).all()
     control = dict(zip(ts.cycle.tolist(), ts.control_s.tolist(), strict=True))
     steps = [controller_channel.record(t, data) for t, data in log.raw("/controller")]

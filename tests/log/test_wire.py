@@ -241,6 +241,7 @@ def test_drives_messages_decode_to_their_fields(
     jitter_s=doubles,
     overruns=st.integers(0, 2**40),
     parts=st.tuples(doubles, doubles, doubles, doubles),
+    cpu_s=doubles,
 )
 def test_timing_messages_decode_to_their_fields(
     cycle: int,
@@ -249,13 +250,16 @@ def test_timing_messages_decode_to_their_fields(
     jitter_s: float,
     overruns: int,
     parts: tuple[float, float, float, float],
+    cpu_s: float,
 ) -> None:
-    raw = timing_channel.TimingEncoder().encode(cycle, phase, cycle_s, jitter_s, overruns, parts)
+    encoder = timing_channel.TimingEncoder()
+    raw = encoder.encode(cycle, phase, cycle_s, jitter_s, overruns, parts, cpu_s)
     m = message_class(timing_channel.SCHEMA_NAME, timing_channel.schema_data()).FromString(raw)
     assert (m.cycle, m.phase, m.overruns) == (cycle, phase, overruns)
     assert _same(m.cycle_time_s, cycle_s) and _same(m.jitter_s, jitter_s)
     decoded = (m.read_s, m.control_s, m.slot_s, m.log_s)
     assert all(map(_same, decoded, parts)), (decoded, parts)
+    assert _same(m.cpu_s, cpu_s)
 
 
 def test_the_robot_description_is_a_string_message() -> None:

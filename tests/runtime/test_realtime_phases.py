@@ -137,7 +137,7 @@ def test_a_watchdog_after_the_masters_overruns_names_the_host_as_the_likely_caus
         clock=clock,
         period_s=0.001,
         _faults=[FaultBits(0), FaultBits.WATCHDOG],
-        longest=(0.0, (0.0,) * 4),
+        longest=(0.0, (0.0,) * 4, 0.0),
     )
     hint = Session._stall_hint(fake, DriveFaultError("drive 2 went to FAULT"))  # type: ignore[arg-type]
     assert "lost 41 periods to 3 overruns" in hint and "1 ms period" in hint
@@ -149,9 +149,12 @@ def test_a_watchdog_after_the_masters_overruns_names_the_host_as_the_likely_caus
         ((0.0001, 0.0210, 0.0001, 0.0017), "of it in the control law and its command"),
         ((0.0001, 0.0002, 0.0219, 0.0007), "of it waiting for the next slot"),
     ]:
-        fake.longest = (sum(parts), parts)
+        fake.longest = (sum(parts), parts, 0.0)
         hint = Session._stall_hint(fake, DriveFaultError("x"))  # type: ignore[arg-type]
-        assert f"longest cycle 22.9 ms, {max(parts) * 1e3:.1f} ms {where}" in hint, hint
+        assert f"longest cycle 22.9 ms, {max(parts) * 1e3:.1f} ms {where}:" in hint, hint
+    fake.longest = (sum(parts), parts, 0.0006)  # realtime: its processor time too
+    hint = Session._stall_hint(fake, DriveFaultError("x"))  # type: ignore[arg-type]
+    assert "next slot, 0.6 ms of it on the processor:" in hint, hint
     # no hint without overruns, for another fault, or for another error
     clock.stats.overruns = 0
     assert Session._stall_hint(fake, DriveFaultError("x")) == ""  # type: ignore[arg-type]
@@ -243,3 +246,5 @@ def test_a_master_stall_with_a_watchdog_fault_audits_clean(
     stalled = "control" if where == "controller" else "read"
     assert parts[stalled] >= 0.038, parts
     assert sum(parts.values()) - parts[stalled] < 0.010, parts
+    # a stall asleep is not processor time: the cycle was held off the processor
+    assert 0.0 < ts.cpu_s[k] < 0.010, (ts.cpu_s[k], parts)
