@@ -44,6 +44,8 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from exo_hil.log.timing import NO_PARTS, Parts
+
 MAGIC = b"\x89MCAP0\r\n"
 #: opcode (u8), record length (u64), channel id (u16), sequence (u32), log, publish time
 _MESSAGE = struct.Struct("<BQHIQQ")
@@ -622,7 +624,7 @@ class V1Session:
         cycle_s: float,
         late_s: float,
         overruns: int,
-        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        parts: Parts = NO_PARTS,
         cpu_s: float = 0.0,
     ) -> None:
         """v1's ``/timing`` (it had no parts of the cycle: ``parts``, ``cpu_s`` dropped)."""

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +28,10 @@ _FIXED = struct.Struct("<BQBdBdBQBdBdBdBdBd")
 #: where a cycle's time went (``/timing``'s read_s, control_s, slot_s, log_s) [s]
 PARTS = ("read", "control", "slot", "log")
 
+#: a cycle's :data:`PARTS` [s], and those of a record that has none
+Parts = tuple[float, float, float, float]
+NO_PARTS: Parts = (0.0, 0.0, 0.0, 0.0)
+
 
 class TimingEncoder:
     """Serialises ``exo_hil.Timing``: its fixed-width fields in one ``struct.pack``,
@@ -44,7 +47,7 @@ class TimingEncoder:
         cycle_time_s: float,
         jitter_s: float,
         overruns: int,
-        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        parts: Parts = NO_PARTS,
         cpu_s: float = 0.0,
     ) -> bytes:
         """One message; ``parts`` are the cycle's :data:`PARTS`, ``cpu_s`` the thread's
@@ -79,18 +82,23 @@ class TimingSeries:
     cpu_s: NDArray[np.float64]
 
 
-def _parts(m: Any) -> tuple[float, float, float, float, float]:
-    parts: tuple[float, float, float, float, float] = (
-        m.read_s, m.control_s, m.slot_s, m.log_s, m.cpu_s,
-    )  # fmt: skip
-    return parts
-
-
 def read(log: SessionLog) -> TimingSeries:
     """Every ``/timing`` message (damaged ones counted in ``log.undecodable``)."""
     cls = message_class(SCHEMA_NAME, schema_data())
     rows = [
-        (t_ns, m.cycle, m.phase, m.cycle_time_s, m.jitter_s, m.overruns, *_parts(m))
+        (
+            t_ns,
+            m.cycle,
+            m.phase,
+            m.cycle_time_s,
+            m.jitter_s,
+            m.overruns,
+            m.read_s,
+            m.control_s,
+            m.slot_s,
+            m.log_s,
+            m.cpu_s,
+        )
         for t_ns, m in log.decoded(TOPIC, cls)
     ]
     cols = list(zip(*rows, strict=True)) if rows else [()] * 11

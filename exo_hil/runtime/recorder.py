@@ -430,7 +430,7 @@ class SessionRecorder(can.Listener):
         cycle_time_s: float,
         jitter_s: float,
         overruns: int,
-        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        parts: timing_channel.Parts = timing_channel.NO_PARTS,
         cpu_s: float = 0.0,
     ) -> None:
         """Write one ``/timing`` message (the end of a cycle: a failed write raises here);
@@ -561,7 +561,7 @@ class NullRecorder(can.Listener):
         cycle_time_s: float,
         jitter_s: float,
         overruns: int,
-        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        parts: timing_channel.Parts = timing_channel.NO_PARTS,
         cpu_s: float = 0.0,
     ) -> None:
         """Drop the record."""

@@ -26,6 +26,7 @@ from exo_hil.errors import (
     ExoHilError,
     LogFileError,
 )
+from exo_hil.log.timing import NO_PARTS, Parts
 from exo_hil.profiles import MasterPort
 from exo_hil.runtime.clock import Clock
 from exo_hil.runtime.last_line import box_rows
@@ -127,11 +128,7 @@ class SessionCycle:
         self._marks = [0.0, 0.0, 0.0]
         #: the longest cycle logged so far: its time, its parts and its processor time
         #: (``/timing``'s; the last 0 in lockstep) [s]
-        self.longest: tuple[float, tuple[float, float, float, float], float] = (
-            0.0,
-            (0.0,) * 4,
-            0.0,
-        )
+        self.longest: tuple[float, Parts, float] = (0.0, NO_PARTS, 0.0)
         #: realtime: this thread's processor clock, and its reading at the last
         #: ``/timing`` (a cycle held off the processor shows as wall time without it)
         self._cpu_clock = time.thread_time if cfg.timing.clock == "realtime" else None

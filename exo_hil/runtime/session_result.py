@@ -10,6 +10,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from exo_hil.log.timing import NO_PARTS, Parts
+
 FloatArray = NDArray[np.float64]
 
 
@@ -59,7 +61,7 @@ class Recorder(Protocol):
         cycle_time_s: float,
         jitter_s: float,
         overruns: int,
-        parts: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        parts: Parts = NO_PARTS,
         cpu_s: float = 0.0,
     ) -> None: ...
 
