@@ -77,8 +77,12 @@ def test_lockstep_sessions_are_repeatable(tmp_path: Path) -> None:
     a, log_a = _run(tmp_path, overrides, "a")
     b, log_b = _run(tmp_path, overrides, "b")
     assert a.rms_velocity_error == b.rms_velocity_error
-    frames_a = [(f[1], f[7]) for f in can_fields(read_log(log_a))]  # id, data
-    frames_b = [(f[1], f[7]) for f in can_fields(read_log(log_b))]
+    # id, data; without the heartbeats (0x700 + node): a lockstep drive whose master
+    # has been silent for a heartbeat period sends them on the wall clock (a slow
+    # start-up, e.g. a long garbage collection in a test process full of objects, makes
+    # some), which is behaviour, not a difference between the sessions
+    frames_a = [(f[1], f[7]) for f in can_fields(read_log(log_a)) if not 0x700 < f[1] < 0x780]
+    frames_b = [(f[1], f[7]) for f in can_fields(read_log(log_b)) if not 0x700 < f[1] < 0x780]
     # identical but for the random session nonces, challenges and the MACs (and CRCs)
     # over them: each session is fresh
     assert [_without_nonces(f) for f in frames_a] == [_without_nonces(f) for f in frames_b]
