@@ -15,6 +15,9 @@
 # project's ini sets a timeout); hypothesis' plugin alone would take ~10 s, and a
 # test using @given still runs without it. No cache provider: it would write
 # .pytest_cache into the checkout.
+#
+# The suite takes 390 s in a quiet hour and took 493 s in a slow one (2026-12-21), so
+# the VM gets 1200 s (CI_SOCKETCAN_TIMEOUT_S) before it is killed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -32,7 +35,7 @@ trap 'rm -rf "$work"' EXIT
 
 t0=${EPOCHREALTIME/./}
 status=0
-tools/vcan-vm --timeout "${CI_SOCKETCAN_TIMEOUT_S:-600}" --timings "$work/timings" \
+tools/vcan-vm --timeout "${CI_SOCKETCAN_TIMEOUT_S:-1200}" --timings "$work/timings" \
     -e EXO_HIL_REQUIRE_SOCKETCAN=1 -e PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 \
     -e VIRTUAL_ENV="$venv" -e PATH="$venv/bin:$PATH" -- \
     "$python" -m pytest -m socketcan tests/socketcan -q -p pytest_timeout \

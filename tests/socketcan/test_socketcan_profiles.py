@@ -14,7 +14,9 @@ from socketcan_support import Candump
 
 from exo_hil.data import shipped
 
-pytestmark = pytest.mark.socketcan
+#: whole sessions under TCG emulation: minutes, not the project's 120 s per test (the
+#: cia402 one took 99 s in a quiet hour and passed 120 s in a slow one)
+pytestmark = [pytest.mark.socketcan, pytest.mark.timeout(480)]
 
 #: profile -> (its DBC, the payload sizes of its cyclic frames, messages that must show)
 PROFILES = {
