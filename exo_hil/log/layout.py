@@ -5,7 +5,10 @@ A 3D panel shows the exoskeleton: a URDF layer loading ``/robot_description`` an
 driven by ``/joint_states`` (joint-states control mode). Per joint, plots show the
 desired against the measured velocity, the commanded and applied torque on an axis
 spanning the joint's torque limits, and the command's rate (``.@derivative``, in
-N·m/s, against its rate limit). A Log panel shows ``/events``.
+N·m/s, against its rate limit). A Log panel shows ``/events``, and a plot of
+``/timing`` shows each cycle's time, where it went (the statuses read, the control
+law, the wait for the slot, the log) and, in realtime, its processor time: a long
+cycle reads at a glance as the session's own work or the host's stall.
 
 The panels and their settings are built with foxglove-sdk's layout classes
 (``foxglove.layouts``, generated from the app's panel schemas: their keys are the
@@ -40,8 +43,20 @@ from exo_hil.config.schema import Config
 from exo_hil.log import events as events_channel
 from exo_hil.log import joints as joints_channel
 from exo_hil.log import robot as robot_channel
+from exo_hil.log import timing as timing_channel
 
 _DESIRED, _MEASURED, _APPLIED = "#1f77b4", "#d62728", "#2ca02c"
+
+#: ``/timing``'s plotted fields -> (label, colour): the cycle, its parts in the order
+#: they are spent (:data:`exo_hil.log.timing.PARTS`), its processor time
+_TIMING_SERIES = {
+    "cycle_time_s": ("cycle", "#000000"),
+    "read_s": ("read statuses", "#1f77b4"),
+    "control_s": ("control law", "#ff7f0e"),
+    "slot_s": ("slot wait", "#2ca02c"),
+    "log_s": ("log", "#9467bd"),
+    "cpu_s": ("on the processor", "#d62728"),
+}
 
 #: foxglove-sdk's ``panelType`` -> the app's panel type (the part of a panel id before
 #: ``!``): the 3D panel is ``3D``, the Log panel keeps its legacy type ``RosOut``
@@ -72,7 +87,11 @@ _LOG_DEFAULTS: dict[str, Any] = {"searchTerms": [], "minLogLevel": 1}
 
 def message_paths(cfg: Config) -> list[str]:
     """Every message path the layout of ``cfg`` plots."""
-    return [p for joint in _joint_paths(cfg) for p in joint.values()]
+    return [p for joint in _joint_paths(cfg) for p in joint.values()] + _timing_paths()
+
+
+def _timing_paths() -> list[str]:
+    return [f"{timing_channel.TOPIC}.{field}" for field in _TIMING_SERIES]
 
 
 def _joint_paths(cfg: Config) -> list[dict[str, str]]:
@@ -181,9 +200,27 @@ def sdk_layout(cfg: Config) -> Any:
             min_log_level=_LOG_DEFAULTS["minLogLevel"],
         ),
     )
+    period_ms = cfg.timing.period_s * 1e3
+    timing = fl.PlotPanel(
+        title=f"cycle timing, s (period {period_ms:g} ms)",
+        config=fl.PlotConfig(
+            paths=[
+                _series(fl, path, label, color, line_size=2.0 if field == "cycle_time_s" else 1.0)
+                for path, (field, (label, color)) in zip(
+                    _timing_paths(), _TIMING_SERIES.items(), strict=True
+                )
+            ],
+            min_y_value=0.0,
+            y_axis_label="s",
+        ),
+    )
     left = fl.SplitContainer(
         direction="column",
-        items=[fl.SplitItem(proportion=3, content=three_d), fl.SplitItem(content=events)],
+        items=[
+            fl.SplitItem(proportion=3, content=three_d),
+            fl.SplitItem(content=events),
+            fl.SplitItem(content=timing),
+        ],
     )
     plots = fl.SplitContainer(direction="column", items=rows)
     return fl.Layout(

@@ -192,6 +192,13 @@ def test_every_topic_and_message_path_of_the_layout_exists_in_a_session_log(
         assert log.raw(topic), f"{key}: {value}: no messages on {topic}"
         if not m["fields"]:
             continue
+        if topic == timing_channel.TOPIC:
+            # .field: a number of the log's own exo_hil.Timing schema, as it was written
+            assert log.channels[topic][0] == timing_channel.SCHEMA_NAME, value
+            cls = message_class(timing_channel.SCHEMA_NAME, _schema_data(log.path, topic))
+            field = cls.DESCRIPTOR.fields_by_name[m["fields"].removeprefix(".")]
+            assert field.type == field.TYPE_DOUBLE and m["mod"] is None, value
+            continue
         assert log.channels[topic][0] == "foxglove.JointStates", value
         msg = JointStates.FromString(log.raw(topic)[-1][1])
         # .joints[:]{name=="X"}.field: X is a joint of the URDF and of the message
@@ -253,7 +260,8 @@ def test_the_layout_is_a_foxglove_layout_file() -> None:
     kinds = [re.fullmatch(r"(3D|Plot|RosOut)![a-z0-9_-]+", panel_id) for panel_id in leaves]
     assert all(kinds), leaves
     n = len(load_config(None, environ={}).robot.joints)
-    assert sorted(k[1] for k in kinds if k) == ["3D"] + ["Plot"] * 3 * n + ["RosOut"]
+    # 3 plots a joint and the cycle's timing
+    assert sorted(k[1] for k in kinds if k) == ["3D"] + ["Plot"] * (3 * n + 1) + ["RosOut"]
     # every key one of Foxglove's schema's (None-valued fields list them all)
     known = {
         "3D": set(fl.ThreeDeeConfig()._to_dict()),
@@ -321,10 +329,12 @@ def test_each_panel_of_the_layout_gets_the_schema_it_reads(
     URDF from a message with a string ``data`` field (std_msgs/String's shape, what
     the app's URDF code reads: ``{ data: string }``) and moves its joints from a
     ``foxglove.JointStates`` topic whose joints are the URDF's; the Log panel reads
-    ``foxglove.Log``; the plots read ``foxglove.JointStates``."""
+    ``foxglove.Log``; the plots read ``foxglove.JointStates``, and one of them
+    ``exo_hil.Timing``."""
     log = read_log(default_log[0])
     layout = _layout()
     urdf_joints = _urdf_joints(log.attachments["exo5.urdf"].decode())
+    plotted: set[str] = set()
     for panel_id, config in layout["configById"].items():
         kind = panel_id.split("!", 1)[0]
         if kind == "3D":
@@ -344,6 +354,8 @@ def test_each_panel_of_the_layout_gets_the_schema_it_reads(
         elif kind == "RosOut":
             assert log.channels[config["topicToRender"]][0] == "foxglove.Log"
         else:
-            for series in config["paths"]:
-                topic = series["value"].split(".", 1)[0]
-                assert log.channels[topic][0] == "foxglove.JointStates", series["value"]
+            topics = {series["value"].split(".", 1)[0] for series in config["paths"]}
+            schemas = {log.channels[topic][0] for topic in topics}
+            assert schemas in ({"foxglove.JointStates"}, {timing_channel.SCHEMA_NAME}), topics
+            plotted.update(topics)
+    assert timing_channel.TOPIC in plotted
