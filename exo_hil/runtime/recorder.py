@@ -146,9 +146,7 @@ class SessionRecorder(can.Listener):
                 # the position queries itself)
                 raw: IO[bytes] = open(self.path, "wb", buffering=0)  # noqa: SIM115
             except OSError as err:
-                raise LogPathError(
-                    f"{self.path}: cannot create the session log: {err.strerror or err}"
-                ) from err
+                raise LogPathError(_cannot_create(self.path, err)) from err
             self._file = LogFile(raw, self.path)
             kinds = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4}
             options = MCAPWriteOptions(
@@ -571,3 +569,15 @@ class NullRecorder(can.Listener):
 
     def close(self) -> None:
         """Nothing to close."""
+
+
+def _cannot_create(path: Path, err: OSError) -> str:
+    """The one line for a log that cannot be created, naming the file on its way that
+    stands where a folder must be, if one does."""
+    if isinstance(err, (FileExistsError, NotADirectoryError)):
+        for folder in reversed(path.parents):
+            if folder.exists() and not folder.is_dir():
+                return (
+                    f"{path}: cannot create the session log: {folder} is a file, expected a folder"
+                )
+    return f"{path}: cannot create the session log: {err.strerror or err}"

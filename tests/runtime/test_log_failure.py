@@ -81,6 +81,20 @@ def test_an_unwritable_log_is_one_line_and_no_session(tmp_path: Path) -> None:
     assert "cannot create the session log" in folder.stderr and "Traceback" not in folder.stderr
 
 
+@pytest.mark.parametrize("under", ["x.mcap", "y/x.mcap"])
+def test_a_file_where_the_log_needs_a_folder_is_named(tmp_path: Path, under: str) -> None:
+    from exo_hil.errors import LogPathError
+    from exo_hil.runtime.recorder import SessionRecorder
+
+    (tmp_path / "afile").write_text("")
+    path = tmp_path / "afile" / under
+    with pytest.raises(LogPathError) as err:
+        SessionRecorder(path, ["a"])
+    assert str(err.value) == (
+        f"{path}: cannot create the session log: {tmp_path / 'afile'} is a file, expected a folder"
+    )
+
+
 def test_the_summary_may_not_overwrite_the_log(tmp_path: Path) -> None:
     log = tmp_path / "s.mcap"
     run = _exo_hil(
