@@ -28,16 +28,23 @@ def report_json(analyses: list[Analysis], figures: list[Path]) -> str:
 
 
 def _rms_table(analyses: list[Analysis], title: str, unit: str, attr: str) -> list[str]:
-    """One RMS table: a column per log (its full label), ratios to the first log."""
+    """One RMS table: a column per log (its full label), ratios to the first log; a
+    row per joint by name (the first log's, then any other log's), so logs of other
+    exoskeletons line up by joint, and a joint a log does not have reads as no data."""
     base = analyses[0]
     many = len(analyses) > 1
     columns = [Column("joint", left=True)] + [Column(a.label, unit) for a in analyses]
+    joints = list(dict.fromkeys(j for a in analyses for j in a.joints))
+
+    def value(a: Analysis, joint: str) -> float | None:
+        return pick(getattr(a, attr), a.joints.index(joint)) if joint in a.joints else None
+
     rows = []
-    for i, joint in enumerate(base.joints):
-        ref = pick(getattr(base, attr), i)
+    for joint in joints:
+        ref = value(base, joint)
         row = [joint]
         for a in analyses:
-            v = pick(getattr(a, attr), i)
+            v = value(a, joint)
             cell = num(v, 5)
             if many and attr == "rms_velocity_error":
                 ratio = v / ref if v is not None and ref else None
@@ -208,8 +215,17 @@ def _plot(analyses: list[Analysis], target: Path, given: bool) -> list[Path]:
         ) from err
     if not target.is_dir():
         raise UsageError(f"{what} {target}: is not a folder")
+    # a figure overlays runs joint by joint: logs of other joints get figures of their
+    # own, named after the first of them
+    groups: dict[tuple[str, ...], list[Analysis]] = {}
+    for a in analyses:
+        groups.setdefault(tuple(a.joints), []).append(a)
     try:
-        return plot_all(analyses, target)
+        return [
+            path
+            for k, group in enumerate(groups.values())
+            for path in plot_all(group, target, "" if k == 0 else f"{Path(group[0].path).stem}-")
+        ]
     except OSError as err:
         where = err.filename or target
         raise UsageError(f"{what} {target}: cannot write {where}: {err.strerror or err}") from err

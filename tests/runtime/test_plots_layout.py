@@ -274,3 +274,21 @@ def test_a_small_change_of_psi_stays_a_small_step(tmp_path: Path, kept_figures: 
     for ax in psi.axes:
         lo, hi = ax.get_ylim()
         assert hi - lo >= 2 * plots.PSI_MIN_HALF_SPAN * 0.999  # not 0.003 blown up to full
+
+
+def test_logs_of_other_joints_line_up_by_joint_and_get_figures_of_their_own(
+    tmp_path: Path,
+) -> None:
+    from exo_hil.cli.report import _plot, format_report
+
+    three = _analysis("mfacc", "/logs/three.mcap")
+    two = _analysis("asmc", "/logs/two.mcap", joints=("elbow_flexion", "wrist_flexion"), seed=3)
+    table = format_report([three, two]).split("\n\n")[0].splitlines()
+    rows = {line.split()[0]: line.split()[1:] for line in table[4:]}
+    assert list(rows) == [*JOINTS, "wrist_flexion"]  # the first log's joints, then new ones
+    assert rows["shoulder_flexion"][-1] == "n/a"
+    assert rows["elbow_flexion"][-2] == f"{two.rms_velocity_error[0]:.5f}"  # its own, by name
+    assert rows["wrist_flexion"][0] == "n/a"
+    paths = _plot([three, two], tmp_path, True)
+    names = ["velocity", "velocity_error", "torque", "torque_increment", "psi"]
+    assert [p.name for p in paths] == [f"{n}.png" for n in names] + [f"two-{n}.png" for n in names]
