@@ -13,6 +13,7 @@ from exo_hil.errors import AuditFailure, NoVerdictError, UsageError
 from exo_hil.output import strict_json
 from exo_hil.report.analysis import Analysis, analyze, gc_paused
 from exo_hil.report.logfile import read_log
+from exo_hil.report.timing import describe as describe_timing
 
 #: exit code of a report whose audit of some log finds a limit violation
 EXIT_FAIL = AuditFailure.exit_code
@@ -155,6 +156,8 @@ def format_report(analyses: list[Analysis]) -> str:
             f"  drive clamps: {listed(a.drive_clamps)}   drive rejects: {listed(a.drive_rejects)}"
         )
         lines.append(f"  frames rejected by the master: {a.master_rejects}")
+        if a.timing is not None:
+            lines += [f"  {line}" for line in describe_timing(a.timing)]
         lines.append(f"  events ({len(a.events)}; t in s of the session):")
         times = a.event_times_s
         for k, e in enumerate(a.events[:40]):

@@ -167,7 +167,7 @@ def _log_figures(
         return
     out.truncated = slog.truncated
     try:
-        out.violations = analyze(slog, keep_series=False).violations
+        out.violations = analyze(slog, keep_series=False, timing=False).violations
     except ExoHilError as err:
         out.detail += f" audit failed: {err}"
     logged = Counter((f[1], f[7]) for f in can_channel.read(slog))

@@ -28,6 +28,14 @@ _FIXED = struct.Struct("<BQBdBdBQBdBdBdBdBd")
 #: where a cycle's time went (``/timing``'s read_s, control_s, slot_s, log_s) [s]
 PARTS = ("read", "control", "slot", "log")
 
+#: each part in a sentence ("… 34.0 ms of it in reading the drives' statuses")
+PART_PHRASES = {
+    "read": "in reading the drives' statuses",
+    "control": "in the control law and its command",
+    "slot": "waiting for the next slot",
+    "log": "logging",
+}
+
 #: a cycle's :data:`PARTS` [s], and those of a record that has none
 Parts = tuple[float, float, float, float]
 NO_PARTS: Parts = (0.0, 0.0, 0.0, 0.0)

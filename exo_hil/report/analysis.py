@@ -30,11 +30,13 @@ from exo_hil.errors import DbcError, ExoHilError, UnreadableLogError
 from exo_hil.log import controller as controller_channel
 from exo_hil.log import drives as drives_channel
 from exo_hil.log import events as events_channel
+from exo_hil.log import timing as timing_channel
 from exo_hil.log.file import SessionLog
 from exo_hil.metrics import Chatter, chatter, rms_error
 from exo_hil.profiles import status_lsb
 from exo_hil.report.frames import frame_audit
 from exo_hil.report.series import Series, read_series
+from exo_hil.report.timing import CycleTiming, cycle_timing
 from exo_hil.runtime.monitor import range_checked
 
 FloatArray = NDArray[np.float64]
@@ -117,6 +119,11 @@ class Analysis:
     #: the session's clock (``timing.clock``): in realtime the applied torque's rate is
     #: audited while the drives are ENABLED (:func:`_rate_audit`)
     clock: str = "lockstep"
+    #: where the cycles went (``/timing``; None: the log has none)
+    timing: CycleTiming | None = None
+    #: the ``/timing`` messages (kept with the series), t in s after the first record
+    timing_series: timing_channel.TimingSeries | None = None
+    timing_t_s: FloatArray | None = None
 
     @property
     def violations(self) -> int:
@@ -197,6 +204,7 @@ class Analysis:
             "du_at_limit_share": self.du_at_limit_share,
             "du_sign_flip_share": self.du_sign_flip_share,
             "chattering": Chatter(self.du_at_limit_share, self.du_sign_flip_share).chattering(),
+            "timing": self.timing.to_json() if self.timing is not None else None,
         }
 
 
@@ -326,8 +334,9 @@ def _motion_audit(cfg: Config, codec: Codec, frames: Any, i: int) -> dict[str, A
     return out
 
 
-def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
-    """Analyse one session log."""
+def analyze(log: SessionLog, *, keep_series: bool = True, timing: bool = True) -> Analysis:
+    """Analyse one session log; ``timing``: its ``/timing`` too (:attr:`Analysis.timing`;
+    reading it costs ≈ 4 µs a cycle)."""
     cfg = log_config(log)
     n = cfg.robot.n
     codec = log_codec(log, cfg)
@@ -392,6 +401,13 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
     t0 = min(starts) if starts else 0
     bus = log.metadata.get("exo_hil.config", {})
     simulated = bus.get("drives_simulated")
+    cycles = timing_channel.read(log) if timing else None
+    summary = (
+        cycle_timing(cycles, clock=cfg.timing.clock, period_s=cfg.timing.period_s, t0_ns=t0)
+        if cycles is not None
+        else None
+    )
+    keep_cycles = cycles if keep_series else None
     return Analysis(
         name=log.name,
         path=str(log.path),
@@ -427,4 +443,11 @@ def analyze(log: SessionLog, *, keep_series: bool = True) -> Analysis:
         clock=cfg.timing.clock,
         du_at_limit_share=at_limit,
         du_sign_flip_share=flips,
+        timing=summary,
+        timing_series=keep_cycles,
+        timing_t_s=(
+            np.asarray((keep_cycles.t_ns - t0) * 1e-9, dtype=np.float64)
+            if keep_cycles is not None
+            else None
+        ),
     )

@@ -13,6 +13,9 @@
 - ``psi.png``: the diagonal of the estimated PPJM ψ̂ (when logged), Δy(k+1) ≈
   ψ̂₁ Δy(k) + ψ̂₂ Δu(k): one row per joint, one column per estimate; each axis spans at
   least ±:data:`PSI_MIN_HALF_SPAN` of its values, so a 0.3 % change stays a small step.
+- ``timing.png``: every cycle's time (``/timing``, all phases, on a log axis: the
+  usual cycle and a 30 ms stall both readable) against the period, and where a
+  cycle's time went on average, part by part, next to the longest cycle's parts.
 
 Several analyses can be overlaid, one colour each (the same in every figure), named
 in a legend at figure level, under the title and above the first panel. A legend
@@ -374,8 +377,10 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
     """Write every figure for ``analyses`` (overlaid) into ``out_dir``; return the paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     with_series = [a for a in analyses if a.series is not None and len(a.series.t_s)]
+    timed = [a for a in analyses if a.timing is not None and a.timing_t_s is not None]
     if not with_series:
-        return []
+        # a session that stopped before its run still shows where its cycles went
+        return [_timing_figure(timed, out_dir / f"{prefix}timing.png")] if timed else []
     series = [a.series for a in with_series if a.series is not None]
     n = len(with_series[0].joints)
     joints = with_series[0].joints
@@ -501,7 +506,101 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
     psi_keys = sorted({key for s in series for key in s.psi_diag})
     if psi_keys:
         paths.append(_psi_figure(series, labels, joints, psi_keys, out_dir / f"{prefix}psi.png"))
+    if timed:
+        paths.append(_timing_figure(timed, out_dir / f"{prefix}timing.png"))
     return paths
+
+
+#: the colours of a cycle's parts (:data:`exo_hil.log.timing.PARTS`), in their order
+_PART_COLOURS = {
+    "read": "tab:blue",
+    "control": "tab:orange",
+    "slot": "tab:green",
+    "log": "tab:purple",
+}
+
+
+def _timing_figure(timed: Sequence[Analysis], path: Path) -> Path:
+    """Each cycle's time over the session, on a log axis, against the period; below,
+    per run, the mean of each part a cycle and the longest cycle's parts (ms)."""
+    from matplotlib.ticker import FuncFormatter
+
+    labels = run_labels(timed)
+    handles = [line(colour(k), lw=1.4) for k in range(len(timed))]
+    layout = figure_layout(labels if len(labels) > 1 else [], 2, right=_SIDE_IN + _RIGHT_IN)
+    plt = pyplot()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(layout.width, layout.height))
+    fig.suptitle(
+        _titled("Cycle time, and where it went", labels),
+        y=1 - _TITLE_TOP_IN / layout.height,
+        va="top",
+    )
+    fixed_layout(fig, top_in=layout.top, right_in=layout.right)
+    fig.subplots_adjust(hspace=0.45)
+    periods = sorted({a.period_s for a in timed if a.period_s > 0})
+    for k, a in enumerate(timed):
+        if a.timing_series is None or a.timing_t_s is None:
+            continue
+        ms = np.maximum(a.timing_series.cycle_time_s * 1e3, 1e-3)  # a log axis: > 0
+        top.plot(*envelope(a.timing_t_s, ms), color=colour(k), lw=0.7)
+        longest = a.timing.longest if a.timing is not None else None
+        if longest is not None:
+            top.plot(longest.t_s, longest.cycle_s * 1e3, "v", color=colour(k), ms=6)
+    for period in periods:
+        top.axhline(period * 1e3, color="k", ls=":", lw=1.0)
+    top.set_yscale("log")
+    top.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    top.set_ylabel("cycle\nms", fontsize=8)
+    top.set_xlabel("time since the session's first record (s); ▼ the longest cycle", fontsize=8)
+    top.grid(alpha=0.3, which="both")
+    if periods:
+        top.text(
+            1.0,
+            1.01,
+            "dotted: the period",
+            transform=top.transAxes,
+            ha="right",
+            va="bottom",
+            fontsize=_SIDE_FONT_PT,
+        )
+    # the parts: a bar per run for the mean cycle and one for its longest, stacked in
+    # the order they are spent; the tick labels in the run's colour
+    bars, ends = [], []
+    for k, a in enumerate(timed):
+        t = a.timing
+        if t is not None and t.mean_parts:
+            bars += [(k, "mean", t.mean_parts), (k, "longest", t.longest.parts)]
+            cpu = f", {t.longest.cpu_s * 1e3:.3g} on the processor" if t.longest.cpu_s else ""
+            ends += [
+                f"{sum(t.mean_parts.values()) * 1e3:.3g} ms",
+                f"{t.longest.cycle_s * 1e3:.3g} ms{cpu}",
+            ]
+    y = np.arange(len(bars))[::-1]
+    left = np.zeros(len(bars))
+    for name, tint in _PART_COLOURS.items():
+        width = np.array([parts.get(name, 0.0) * 1e3 for _, _, parts in bars])
+        bottom.barh(y, width, left=left, color=tint, height=0.6, label=name)
+        left += width
+    if bars:
+        bottom.set_xscale("symlog", linthresh=1.0)
+        bottom.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+        bottom.set_yticks(y, [which for _, which, _ in bars], fontsize=7)
+        for tick, (k, _, _) in zip(bottom.get_yticklabels(), bars, strict=True):
+            tick.set_color(colour(k))
+        for row, end, text in zip(y, left, ends, strict=True):
+            bottom.text(end, row, f" {text}", va="center", ha="left", fontsize=_SIDE_FONT_PT)
+        bottom.set_xlim(0.0, float(np.max(left)) * 10.0)  # room for the texts
+        side_legend(bottom, title="part")
+        for period in periods:
+            bottom.axvline(period * 1e3, color="k", ls=":", lw=1.0)
+    else:
+        bottom.text(0.5, 0.5, "no parts in these logs", transform=bottom.transAxes, ha="center")
+        bottom.set_yticks([])
+    bottom.set_xlabel("ms a cycle (linear to 1 ms, logarithmic beyond)", fontsize=8)
+    bottom.grid(alpha=0.3, axis="x")
+    if len(labels) > 1:
+        figure_legend(fig, layout, handles, labels)
+    return save(fig, path)
 
 
 def _psi_figure(

@@ -102,7 +102,7 @@ def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
         result_path.write_text(json.dumps(stored, indent=1), encoding="utf-8")
     with gc_paused():
         session_log = read_log(path)
-        analysis = analyze(session_log)
+        analysis = analyze(session_log, timing=False)  # the paper's results only
         setpoints = setpoint_audit(session_log)
     outcome = RunOutcome(spec, cfg, result, analysis, setpoints, time.perf_counter() - start, path)
     outcome.reused = isinstance(found, SessionResult)

@@ -15,14 +15,6 @@ from exo_hil.log import timing
 from exo_hil.metrics import chatter, rms_error
 from exo_hil.runtime.session_cycle import SessionCycle
 
-#: how a stop names the parts of a cycle (``/timing``'s, :data:`timing.PARTS`)
-_PART_NAMES = {
-    "read": "in reading the drives' statuses",
-    "control": "in the control law and its command",
-    "slot": "waiting for the next slot",
-    "log": "logging",
-}
-
 
 class Shutdown(SessionCycle):
     """The ``rampdown`` and ``stop`` phases of a session, and its summary."""
@@ -106,7 +98,7 @@ class Shutdown(SessionCycle):
             most = max(range(len(parts)), key=parts.__getitem__)
             where = (
                 f", its longest cycle {longest * 1e3:.1f} ms, {parts[most] * 1e3:.1f} ms of "
-                f"it {_PART_NAMES[timing.PARTS[most]]}"
+                f"it {timing.PART_PHRASES[timing.PARTS[most]]}"
             )
             if cpu_s > 0.0:
                 where += f", {cpu_s * 1e3:.1f} ms of it on the processor"

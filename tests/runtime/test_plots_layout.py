@@ -292,3 +292,52 @@ def test_logs_of_other_joints_line_up_by_joint_and_get_figures_of_their_own(
     paths = _plot([three, two], tmp_path, True)
     names = ["velocity", "velocity_error", "torque", "torque_increment", "psi"]
     assert [p.name for p in paths] == [f"{n}.png" for n in names] + [f"two-{n}.png" for n in names]
+
+
+def test_the_timing_figure_marks_the_longest_cycle_and_keeps_legends_off(
+    tmp_path: Path, kept_figures: list[Any]
+) -> None:
+    from exo_hil.log.timing import TimingSeries
+    from exo_hil.report.timing import cycle_timing
+
+    analyses = []
+    for k, stall in enumerate((0.030, 0.004)):
+        n = 2000
+        read, control, slot, log = (np.full(n, v) for v in (1e-4, 2e-4, 6e-4, 1e-4))
+        slot[1500 - k] += stall
+        cycle = read + control + slot + log
+        series = TimingSeries(
+            np.arange(n, dtype=np.int64) * 1_000_000, np.arange(n, dtype=np.int64),
+            ["run"] * n, cycle, np.zeros(n), np.zeros(n, dtype=np.int64),
+            read, control, slot, log, np.full(n, 4e-4),
+        )  # fmt: skip
+        a = dataclasses.replace(
+            _analysis(f"law{k}", f"/logs/{k}.mcap", seed=k),
+            clock="realtime",
+            timing=cycle_timing(series, clock="realtime", period_s=1e-3, t0_ns=0),
+            timing_series=series,
+            timing_t_s=series.t_ns * 1e-9,
+        )
+        analyses.append(a)
+    paths = plots.plot_all(analyses, tmp_path)
+    assert paths[-1].name == "timing.png"
+    fig = kept_figures[-1]
+    _check_legends(fig)
+    top, bottom = fig.axes
+    assert top.get_yscale() == "log"
+    marks = [ln for ln in top.get_lines() if ln.get_marker() == "v"]
+    assert [(m.get_xdata()[0], m.get_ydata()[0]) for m in marks] == [
+        pytest.approx((1.5, 31.0)),
+        pytest.approx((1.499, 5.0)),
+    ]
+    assert [t.get_text() for t in bottom.get_legend().get_texts()] == [
+        "read", "control", "slot", "log",
+    ]  # fmt: skip
+    # each bar's total at its end: the mean cycle, the longest and its processor time
+    ends = [t.get_text() for t in bottom.texts]
+    assert ends == [
+        " 1.02 ms",
+        " 31 ms, 0.4 on the processor",
+        " 1 ms",
+        " 5 ms, 0.4 on the processor",
+    ]
