@@ -523,7 +523,7 @@ _PART_COLOURS = {
 def _timing_figure(timed: Sequence[Analysis], path: Path) -> Path:
     """Each cycle's time over the session, on a log axis, against the period; below,
     per run, the mean of each part a cycle and the longest cycle's parts (ms)."""
-    from matplotlib.ticker import FuncFormatter
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     labels = run_labels(timed)
     handles = [line(colour(k), lw=1.4) for k in range(len(timed))]
@@ -549,7 +549,10 @@ def _timing_figure(timed: Sequence[Analysis], path: Path) -> Path:
     for period in periods:
         top.axhline(period * 1e3, color="k", ls=":", lw=1.0)
     top.set_yscale("log")
+    # 1, 2, 5 a decade, as plain numbers: the axis often spans less than a decade
+    top.yaxis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
     top.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    top.yaxis.set_minor_formatter(NullFormatter())
     top.set_ylabel("cycle\nms", fontsize=8)
     top.set_xlabel("time since the session's first record (s); ▼ the longest cycle", fontsize=8)
     top.grid(alpha=0.3, which="both")
