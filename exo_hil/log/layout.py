@@ -51,10 +51,10 @@ _DESIRED, _MEASURED, _APPLIED = "#1f77b4", "#d62728", "#2ca02c"
 #: they are spent (:data:`exo_hil.log.timing.PARTS`), its processor time
 _TIMING_SERIES = {
     "cycle_time_s": ("cycle", "#000000"),
-    "read_s": ("read statuses", "#1f77b4"),
-    "control_s": ("control law", "#ff7f0e"),
-    "slot_s": ("slot wait", "#2ca02c"),
-    "log_s": ("log", "#9467bd"),
+    "read_s": ("read statuses", timing_channel.PART_COLOURS["read"]),
+    "control_s": ("control law", timing_channel.PART_COLOURS["control"]),
+    "slot_s": ("slot wait", timing_channel.PART_COLOURS["slot"]),
+    "log_s": ("log", timing_channel.PART_COLOURS["log"]),
     "cpu_s": ("on the processor", "#d62728"),
 }
 

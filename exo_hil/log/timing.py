@@ -36,6 +36,9 @@ PART_PHRASES = {
     "log": "logging",
 }
 
+#: each part's colour, the same in the Foxglove layout and in ``exo-hil report``
+PART_COLOURS = {"read": "#1f77b4", "control": "#ff7f0e", "slot": "#2ca02c", "log": "#9467bd"}
+
 #: a cycle's :data:`PARTS` [s], and those of a record that has none
 Parts = tuple[float, float, float, float]
 NO_PARTS: Parts = (0.0, 0.0, 0.0, 0.0)

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from exo_hil.log import timing as timing_channel
 from exo_hil.report.analysis import Analysis, FloatArray
 from exo_hil.report.series import Series
 
@@ -511,15 +512,6 @@ def plot_all(analyses: Sequence[Analysis], out_dir: Path, prefix: str = "") -> l
     return paths
 
 
-#: the colours of a cycle's parts (:data:`exo_hil.log.timing.PARTS`), in their order
-_PART_COLOURS = {
-    "read": "tab:blue",
-    "control": "tab:orange",
-    "slot": "tab:green",
-    "log": "tab:purple",
-}
-
-
 def _timing_figure(timed: Sequence[Analysis], path: Path) -> Path:
     """Each cycle's time over the session, on a log axis, against the period; below,
     per run, the mean of each part a cycle and the longest cycle's parts (ms)."""
@@ -580,7 +572,7 @@ def _timing_figure(timed: Sequence[Analysis], path: Path) -> Path:
             ]
     y = np.arange(len(bars))[::-1]
     left = np.zeros(len(bars))
-    for name, tint in _PART_COLOURS.items():
+    for name, tint in timing_channel.PART_COLOURS.items():
         width = np.array([parts.get(name, 0.0) * 1e3 for _, _, parts in bars])
         bottom.barh(y, width, left=left, color=tint, height=0.6, label=name)
         left += width

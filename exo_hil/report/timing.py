@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from exo_hil.log import timing as timing_channel
-from exo_hil.log.timing import PARTS, TimingSeries
+from exo_hil.log.timing import PART_PHRASES, PARTS, TimingSeries
 
 
 @dataclass(frozen=True)
@@ -111,13 +111,9 @@ def cycle_timing(
     )
 
 
-#: each part, after "most of it in …"
-_WHERE = {
-    "read": "reading the statuses",
-    "control": "the control law",
-    "slot": "the slot wait",
-    "log": "the log",
-}
+#: a long cycle with less than this share of it on the processor was a wait (for the
+#: drives, the slot, or the processor itself), not the master's own work
+WAIT_SHARE = 0.25
 
 
 def describe(timing: CycleTiming) -> list[str]:
@@ -167,9 +163,9 @@ def describe(timing: CycleTiming) -> list[str]:
     largest = longest.largest_part()
     if realtime and largest and longest.cycle_s > timing.period_s > 0 < longest.cpu_s:
         share = longest.cpu_s / longest.cycle_s
-        if share < 0.25:
+        if share < WAIT_SHARE:
             lines.append(
-                f"  (only {share:.0%} of it on the processor, most of it in {_WHERE[largest]}:"
+                f"  (only {share:.0%} of it on the processor, most of it {PART_PHRASES[largest]}:"
                 " the master was waiting or held off the processor, not working)"
             )
     return lines

@@ -95,7 +95,7 @@ def test_realtime_names_a_cycle_held_off_the_processor() -> None:
     assert "the master's work (a cycle less its slot wait): p50 0.4 / p99 0.4 ms" in text
     assert "longest 30.9 ms at 0.700 s (run, cycle 701): read 0.1, control 0.2, slot 30.5" in text
     assert "1.5 ms of it on the processor" in text
-    assert "(only 5% of it on the processor, most of it in the slot wait:" in text
+    assert "(only 5% of it on the processor, most of it waiting for the next slot:" in text
     # a long cycle that was the master's own work is not called a wait
     busy = _series(stall_part="control", cpu_s=0.029)
     t = cycle_timing(busy, clock="realtime", period_s=1e-3, t0_ns=T0_NS)
