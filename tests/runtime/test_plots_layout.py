@@ -341,3 +341,25 @@ def test_the_timing_figure_marks_the_longest_cycle_and_keeps_legends_off(
         " 1 ms",
         " 5 ms, 0.4 on the processor",
     ]
+
+
+def test_a_session_stopped_before_its_run_still_gets_its_timing_figure(tmp_path: Path) -> None:
+    from exo_hil.log.timing import TimingSeries
+    from exo_hil.report.timing import cycle_timing
+
+    n = 50  # a start move that ended on a watchdog: no run-phase sample
+    parts = [np.full(n, 2e-4) for _ in range(4)]
+    series = TimingSeries(
+        np.arange(n, dtype=np.int64) * 1_000_000, np.arange(n, dtype=np.int64), ["move"] * n,
+        sum(parts), np.zeros(n), np.zeros(n, dtype=np.int64), *parts, np.zeros(n),
+    )  # fmt: skip
+    empty = Series(*(np.zeros((0, 3)) for _ in range(7)))
+    a = dataclasses.replace(
+        _analysis("mfacc", "/logs/stopped.mcap"),
+        series=empty,
+        timing=cycle_timing(series, clock="realtime", period_s=1e-3, t0_ns=0),
+        timing_series=series,
+        timing_t_s=series.t_ns * 1e-9,
+    )
+    assert [p.name for p in plots.plot_all([a], tmp_path)] == ["timing.png"]
+    assert plots.plot_all([dataclasses.replace(a, timing=None)], tmp_path) == []
