@@ -13,9 +13,9 @@
 - ``psi.png``: the diagonal of the estimated PPJM ψ̂ (when logged), Δy(k+1) ≈
   ψ̂₁ Δy(k) + ψ̂₂ Δu(k): one row per joint, one column per estimate; each axis spans at
   least ±:data:`PSI_MIN_HALF_SPAN` of its values, so a 0.3 % change stays a small step.
-- ``timing.png``: every cycle's time (``/timing``, all phases, on a log axis: the
-  usual cycle and a 30 ms stall both readable) against the period, and where a
-  cycle's time went on average, part by part, next to the longest cycle's parts.
+- ``timing.png``: the time of every cycle of the start move and the run (``/timing``),
+  on a log axis (the usual cycle and a 30 ms stall both readable), against the period,
+  and where a cycle's time went on average, part by part, next to the longest cycle's.
 
 Several analyses can be overlaid, one colour each (the same in every figure), named
 in a legend at figure level, under the title and above the first panel. A legend

@@ -1,8 +1,9 @@
 """Where a session's cycles went, from its ``/timing`` channel: the cycle times, the
 master's work in them, where the time went on average and in the longest cycle.
 
-``/timing`` (``docs/log.md``) has one message per control cycle, from the start move
-to the ramp-down: the cycle's time and its parts in the order they are spent (the
+``/timing`` (``docs/log.md``) has one message per control cycle of the start move and
+of the run, the cycle that ended in a stop included (the ramp-down and the safe stop
+are not timed): the cycle's time and its parts in the order they are spent (the
 statuses read, the control law and the command, the wait for the next slot and its
 SYNC, the log), and in realtime the master thread's processor time. The master's
 *work* in a cycle is the cycle less its slot wait: in realtime the period less the
@@ -40,7 +41,7 @@ class LongestCycle:
 
 @dataclass(frozen=True)
 class CycleTiming:
-    """What ``/timing`` says of a session (all phases)."""
+    """What ``/timing`` says of a session (its start move and its run)."""
 
     clock: str
     period_s: float
