@@ -78,6 +78,15 @@ def format_summary(res: SessionResult) -> str:
         else f"{NO_DATA} (lockstep: no wall-clock deadline)"
     )
 
+    # realtime: what of each period the master's own work took (the rest is headroom)
+    work = [
+        (
+            "master work p50 / p99",
+            f"{res.work_p50_s * 1e3:.2f} / {res.work_p99_s * 1e3:.2f} ms of the "
+            f"{res.period_s * 1e3:g} ms period (a cycle less its wait for the slot)",
+        )
+    ]
+
     def listed(values: list[int]) -> str:
         return ", ".join(str(v) for v in values) if values else NO_DATA
 
@@ -97,6 +106,7 @@ def format_summary(res: SessionResult) -> str:
         ("realtime factor", f"{res.realtime_factor:.1f}×" if res.wall_s > 0 else NO_DATA),
         ("jitter p50 / p99", jitter),
         ("overruns", str(res.overruns) if realtime else f"{NO_DATA} (lockstep)"),
+        *(work if realtime else []),
         ("log", res.log_path or "none"),
     ]
     # what the session saw on the bus beyond its own traffic (only when there is any)

@@ -204,6 +204,7 @@ class Session(BringUp, Shutdown):
             cpu_s, self._cpu_at = cpu_at - self._cpu_at, cpu_at
         if cycle_s > self.longest[0]:
             self.longest = (cycle_s, parts, cpu_s)
+        self.work_s.append(cycle_s - parts[2])
         jitter = self.clock.stats.jitter_s
         self.recorder.timing(
             self.now_ns(cycle),

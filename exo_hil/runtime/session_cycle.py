@@ -129,6 +129,8 @@ class SessionCycle:
         #: the longest cycle logged so far: its time, its parts and its processor time
         #: (``/timing``'s; the last 0 in lockstep) [s]
         self.longest: tuple[float, Parts, float] = (0.0, NO_PARTS, 0.0)
+        #: the master's work in each cycle logged: the cycle less its slot wait [s]
+        self.work_s: list[float] = []
         #: realtime: this thread's processor clock, and its reading at the last
         #: ``/timing`` (a cycle held off the processor shows as wall time without it)
         self._cpu_clock = time.thread_time if cfg.timing.clock == "realtime" else None

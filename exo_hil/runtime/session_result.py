@@ -186,6 +186,10 @@ class SessionResult:
     overruns: int = 0
     jitter_p50_s: float = 0.0
     jitter_p99_s: float = 0.0
+    #: the master's work a cycle (the cycle less its wait for the next slot), median
+    #: and 99th percentile: in realtime the period less it is the cycle's headroom [s]
+    work_p50_s: float = 0.0
+    work_p99_s: float = 0.0
     bus_load: float | None = None
     #: the bus actually used: its python-can interface ("auto" resolved) and channel
     interface: str = ""

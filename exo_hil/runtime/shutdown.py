@@ -143,6 +143,10 @@ class Shutdown(SessionCycle):
         res.overruns = self.clock.stats.overruns
         res.jitter_p50_s = self.clock.stats.percentile(50)
         res.jitter_p99_s = self.clock.stats.percentile(99)
+        if self.work_s:
+            res.work_p50_s, res.work_p99_s = (
+                float(v) for v in np.percentile(self.work_s, [50.0, 99.0])
+            )
         res.rejected_frames = dict(self.master.counters.rejected)
         res.frames_sent = self.master.counters.frames_sent
         res.frames_received = self.master.counters.frames_received

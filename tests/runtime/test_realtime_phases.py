@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
 from pathlib import Path
@@ -248,3 +249,31 @@ def test_a_master_stall_with_a_watchdog_fault_audits_clean(
     assert sum(parts.values()) - parts[stalled] < 0.010, parts
     # a stall asleep is not processor time: the cycle was held off the processor
     assert 0.0 < ts.cpu_s[k] < 0.010, (ts.cpu_s[k], parts)
+
+
+def test_the_summary_gives_the_masters_work_a_cycle_as_its_log_does(tmp_path: Path) -> None:
+    from exo_hil.cli.run import format_summary
+    from exo_hil.log import timing as timing_channel
+    from exo_hil.report.logfile import read_log
+
+    path = tmp_path / "rt.mcap"
+    cfg = load_config(
+        None,
+        overrides={"timing.clock": "realtime", "timing.duration_s": 0.3,
+                   "bus.channel": "vcan-rtwork"},
+        environ={},
+    )  # fmt: skip
+    result = run_session(cfg, RunOptions(log_path=path, sim="inprocess"))
+    assert result.exit_code == 0, result.reason
+    cycles = timing_channel.read(read_log(path))
+    work = cycles.cycle_time_s - cycles.slot_s
+    assert len(work) >= 300 and np.all(cycles.slot_s > 0)  # realtime: every cycle waits
+    assert result.work_p50_s == pytest.approx(float(np.percentile(work, 50)), abs=1e-12)
+    assert result.work_p99_s == pytest.approx(float(np.percentile(work, 99)), abs=1e-12)
+    assert 0 < result.work_p50_s <= result.work_p99_s
+    (line,) = [x for x in format_summary(result).splitlines() if x.startswith("master work")]
+    assert line == (
+        f"master work p50 / p99   {result.work_p50_s * 1e3:.2f} / {result.work_p99_s * 1e3:.2f}"
+        " ms of the 1 ms period (a cycle less its wait for the slot)"
+    )
+    assert "master work" not in format_summary(dataclasses.replace(result, clock="lockstep"))

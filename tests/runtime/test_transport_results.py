@@ -35,7 +35,10 @@ from .nonces import without_nonces
 pytestmark = pytest.mark.timeout(600)
 
 #: what may differ between two runs of one lockstep session: wall-clock figures
-_WALL = {"wall_s", "run_wall_s", "jitter_p50_s", "jitter_p99_s", "overruns", "log_path"}
+_WALL = {
+    "wall_s", "run_wall_s", "jitter_p50_s", "jitter_p99_s", "work_p50_s", "work_p99_s",
+    "overruns", "log_path",
+}  # fmt: skip
 
 
 def _outcome(cfg: Any, log: Path, sim: str) -> dict[str, Any]:
