@@ -227,14 +227,26 @@ def mac_rows(clock: Callable[[], float] = time.perf_counter) -> list[tuple[str, 
     drives = per_call_us(verify, clock)
     msg = bytes(28)
     ks = bytes(32)
-    keyed = hmac.new(ks, digestmod="sha256")  # the key absorbed once, as secoc does
+    keyed = hmac.new(ks, digestmod="sha256")  # the key absorbed once, then copied
 
-    def hmac_mac() -> bytes:
+    def hmac_copied() -> bytes:
         h = keyed.copy()
         h.update(msg)
         return h.digest()[:8]
 
-    rows = [("HMAC-SHA256, one 28-byte MAC (stdlib)", f"{per_call_us(hmac_mac, clock):.2f}", "-")]
+    def hmac_one_shot() -> bytes:  # as secoc does: one call into OpenSSL
+        return hmac.digest(ks, msg, "sha256")[:8]
+
+    copied_us = per_call_us(hmac_copied, clock)
+    one_shot_us = per_call_us(hmac_one_shot, clock)
+    rows = [
+        ("HMAC-SHA256, one 28-byte MAC, keyed object copied", f"{copied_us:.2f}", "baseline"),
+        (
+            "HMAC-SHA256, one 28-byte MAC, one-shot (secoc)",
+            f"{one_shot_us:.2f}",
+            f"{copied_us / one_shot_us:.2f}x faster",
+        ),
+    ]
     try:
         from cryptography.hazmat.primitives.ciphers import algorithms
         from cryptography.hazmat.primitives.cmac import CMAC

@@ -127,21 +127,19 @@ class Authenticator:
             fid: codec.mac_span(fid) for fid in codec.authenticated_ids
         }
         self._crc = {fid: codec.crc_function(fid) for fid in self._spans}
-        self._ks = b""
-        #: HMAC(Ks) with the key already absorbed: each MAC copies it (saves a third)
-        self._hmac = hmac.new(b"\0" * 32, digestmod="sha256")
+        #: the session key the frame MACs are under (none yet: a zero key, which no
+        #: drive's session has)
+        self._ks = b"\0" * 32
         self.session_nonce: int | None = None
 
     def _use_session_key(self, ks: bytes) -> None:
         self._ks = ks
-        self._hmac = hmac.new(ks, digestmod="sha256")
 
     def _mac(self, frame_id: int, freshness: int, data: bytes | bytearray) -> bytes:
         k, off, n = self._spans[frame_id]
-        h = self._hmac.copy()
-        h.update(_HEAD.pack(frame_id, freshness))
-        h.update(data[k:off])
-        return h.digest()[:n]
+        # one-shot HMAC in OpenSSL (one C call): 2.5 us a MAC against 4.4 for a copy of
+        # a keyed HMAC object and two updates (tools/bench_can.py)
+        return hmac.digest(self._ks, _HEAD.pack(frame_id, freshness) + data[k:off], "sha256")[:n]
 
     def start_mac_of(self, frame: can.Message, challenge: int) -> bytes:
         """The MAC ``frame`` (a SessionStart) must carry for ``challenge``."""
