@@ -476,7 +476,9 @@ def gravity_torque(
     """Joint torques [N·m] that hold the chain static at ``q`` against gravity (-z).
 
     G_i = Σ_{j ≥ i} m_j g · (a_i × (c_j − p_i)) with a_i, p_i the world axis and
-    origin of joint i and c_j the COM of link j (zero rpy origins assumed).
+    origin of joint i and c_j the COM of link j (zero rpy origins assumed); the sum
+    over j is taken as the outboard mass M_i = Σ_{j ≥ i} m_j and first moment
+    S_i = Σ_{j ≥ i} m_j c_j, so Σ_j (c_j − p_i) × m_j w = (S_i − M_i p_i) × w.
     """
     n = len(links)
     rot = np.eye(3)
@@ -489,11 +491,12 @@ def gravity_torque(
         origins.append(pos.copy())
         coms.append(pos + rot @ np.asarray(ln.com_m))
     weight = np.array([0.0, 0.0, -g_m_s2])
-    tau = np.zeros(n)
-    for i in range(n):
-        for j in range(i, n):
-            force = links[j].mass_kg * weight
-            tau[i] -= float(axes[i] @ np.cross(coms[j] - origins[i], force))
+    mass = np.array([ln.mass_kg for ln in links])
+    outboard_mass = np.cumsum(mass[::-1])[::-1]
+    outboard_moment = np.cumsum((mass[:, None] * np.array(coms))[::-1], axis=0)[::-1]
+    lever = outboard_moment - outboard_mass[:, None] * np.array(origins)
+    tau: npt.NDArray[np.float64] = -np.einsum("ij,ij->i", np.array(axes), np.cross(lever, weight))
+    assert tau.shape == (n,)
     return tau
 
 
