@@ -21,6 +21,8 @@ from typing import Protocol
 
 import numpy as np
 
+from exo_hil.can.vbus.spin import DUTY_MARGIN, DutyGuard, duty_guard, guard_duty, rt_share
+
 
 @dataclass
 class TimingStats:
@@ -113,8 +115,12 @@ class RealtimeClock:
             self.skipped += lost
             target += lost * self.period_s
         remaining = target - now
-        if remaining > self.spin_s:
-            time.sleep(remaining - self.spin_s)
+        spin = self.spin_s
+        guard = duty_guard()
+        if guard is not None:  # under SCHED_FIFO: within the kernel's realtime share
+            spin *= guard.scale()
+        if remaining > spin:
+            time.sleep(remaining - spin)
         while True:
             now = time.perf_counter()
             if now >= target:
@@ -207,8 +213,12 @@ def realtime_os(
     every core), and locked memory (``mlockall``) for the process, the numerical
     libraries' lazy buffers mapped first (:func:`warm_numerics`). Yields what was
     applied; each step the OS refuses is one line to ``warn`` (stderr) and the rest
-    goes on. The previous policy, affinity and memory state are restored at the end
-    (a test process runs many sessions)."""
+    goes on. Under SCHED_FIFO, where the kernel throttles realtime tasks
+    (:func:`~exo_hil.can.vbus.spin.rt_share`), a :class:`~exo_hil.can.vbus.spin.DutyGuard`
+    holds the thread under that share less :data:`~exo_hil.can.vbus.spin.DUTY_MARGIN`
+    by shortening its spins (the clock's and the bus waits'). The previous policy,
+    affinity, memory state and guard are restored at the end (a test process runs
+    many sessions)."""
     if role not in ROLES:
         raise ValueError(f"realtime role must be one of {', '.join(ROLES)}, got {role!r}")
     if not 0 <= priority <= 99:
@@ -252,6 +262,20 @@ def realtime_os(
             else:
                 undo.append(lambda: os.sched_setscheduler(0, policy, param))
                 applied.append(f"SCHED_FIFO {priority}")
+                share = rt_share()
+                if share is not None:  # the kernel throttles realtime tasks: stay under
+                    guard = DutyGuard(
+                        max(0.05, share - DUTY_MARGIN),
+                        kernel_share=share,
+                        warn=lambda line: warn(f"{who}: {line}"),
+                    )
+                    previous = guard_duty(guard)
+
+                    def unguard(previous: DutyGuard | None = previous) -> None:
+                        guard_duty(previous)
+
+                    undo.append(unguard)
+                    applied.append(f"processor share under {guard.limit:.0%}")
         yield applied
     finally:
         for step in reversed(undo):

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from exo_hil.can.vbus.spin import duty_guard
 from exo_hil.config import load_config
 from exo_hil.runtime import clock as clockmod
 from exo_hil.runtime.clock import realtime_os
@@ -34,6 +35,8 @@ class FakeOs:
         monkeypatch.setattr(os, "sched_getparam", lambda pid: os.sched_param(self.policy[1]))
         monkeypatch.setattr(os, "sched_setscheduler", self.setscheduler)
         monkeypatch.setattr(clockmod, "_libc_call", self.libc)
+        # the kernel's realtime share: none (unthrottled) unless a test sets one
+        monkeypatch.setattr(clockmod, "rt_share", lambda: None)
 
     def _check(self, what: str) -> None:
         if what in self.refuse:
@@ -58,14 +61,33 @@ class FakeOs:
 def test_each_step_is_applied_and_undone(monkeypatch: pytest.MonkeyPatch) -> None:
     fake = FakeOs()
     fake.install(monkeypatch)
+    monkeypatch.setattr(clockmod, "rt_share", lambda: 0.95)  # the kernel's default
     said: list[str] = []
+    assert duty_guard() is None
     with realtime_os(
         "master", priority=10, lock_memory=True, affinity=True, warn=said.append
     ) as applied:
-        assert applied == ["cpu 0", "mlockall", "SCHED_FIFO 10"]
+        assert applied == ["cpu 0", "mlockall", "SCHED_FIFO 10", "processor share under 85%"]
         assert fake.cpus == {0} and fake.locked and fake.policy == (os.SCHED_FIFO, 10)
+        guard = duty_guard()
+        assert guard is not None and guard.limit == pytest.approx(0.85)
     assert said == []
     assert fake.cpus == {0, 1} and not fake.locked and fake.policy == (0, 0)
+    assert duty_guard() is None
+
+
+@pytest.mark.parametrize("share", [None, 0.95])
+def test_no_guard_without_realtime_priority_or_kernel_throttling(
+    monkeypatch: pytest.MonkeyPatch, share: float | None
+) -> None:
+    """The spins are guarded only where the kernel would throttle them: under SCHED_FIFO
+    with a realtime share set (not -1)."""
+    FakeOs().install(monkeypatch)
+    monkeypatch.setattr(clockmod, "rt_share", lambda: share)
+    with realtime_os("master", priority=10 if share is None else 0, lock_memory=False,
+                     affinity=False) as applied:  # fmt: skip
+        assert duty_guard() is None
+        assert not any("processor share" in a for a in applied)
 
 
 def test_the_drives_take_the_other_core(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -13,11 +13,24 @@ so the time one side waits is the other side's turn; the adaptive budget is the
 end inside the spin. Turns longer than the cap (a machine so loaded that the other
 side waits for a core) get the fixed spin: spinning through them would only burn a
 core that the other side may need.
+
+Under SCHED_FIFO a spin has a second cost. Linux gives realtime tasks at most
+``kernel.sched_rt_runtime_us`` of every ``sched_rt_period_us`` on a core (950 000 of
+1 000 000 by default) and then takes the core from them until the period ends: a
+loop that spins through most of its spare time is stopped for tens of milliseconds
+about once a second, longer than a drive's command watchdog. :class:`DutyGuard`
+keeps the realtime loop's time on the processor under that share by shortening its
+spins (the realtime clock's and every wait's), and says so when even without them
+the loop needs more than the share.
 """
 
 from __future__ import annotations
 
 import math
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
 
 #: waits remembered for the percentile (a lockstep cycle has one wait a side)
 WINDOW = 16
@@ -55,8 +68,12 @@ class SpinBudget:
         return self.max_s > self.base_s
 
     def budget(self) -> float:
-        """The spin of the next wait [s]."""
-        return self._budget if self.adaptive else self.base_s
+        """The spin of the next wait [s] (shortened while a :class:`DutyGuard` is on)."""
+        spin = self._budget if self.adaptive else self.base_s
+        guard = _guard
+        if guard is not None:
+            spin *= guard.scale()
+        return spin
 
     def note(self, waited_s: float) -> None:
         """A wait that ended after ``waited_s`` (spun or slept); the budget is
@@ -84,3 +101,110 @@ def adaptive_budget(waits: list[float], base_s: float, max_s: float) -> float:
     if q > max_s:
         return base_s
     return min(max_s, max(base_s, q * MARGIN + SLACK_S))
+
+
+#: the realtime loop's share of the processor is held this far under the kernel's
+#: realtime share (0.95 by default: 0.85), a margin for the windows' misalignment
+#: with the kernel's period and for the other realtime work on the core
+DUTY_MARGIN = 0.10
+#: the guard measures the loop's share over windows of this length [s]
+DUTY_WINDOW_S = 0.05
+#: spin scale change per unit of share over or under the limit, each window
+DUTY_GAIN = 2.0
+
+_RT_RUNTIME = Path("/proc/sys/kernel/sched_rt_runtime_us")
+_RT_PERIOD = Path("/proc/sys/kernel/sched_rt_period_us")
+
+
+def rt_share(runtime: Path = _RT_RUNTIME, period: Path = _RT_PERIOD) -> float | None:
+    """The share of a core Linux lets realtime tasks have (``sched_rt_runtime_us`` /
+    ``sched_rt_period_us``); None when unlimited (-1) or not known."""
+    try:
+        rt, per = int(runtime.read_text()), int(period.read_text())
+    except (OSError, ValueError):
+        return None
+    if rt < 0 or per <= 0:
+        return None
+    return min(1.0, rt / per)
+
+
+class DutyGuard:
+    """Holds a realtime loop thread's time on the processor under ``limit`` (a share
+    of the wall time) by scaling the spins down: every :data:`DUTY_WINDOW_S` the
+    thread's share of that window is measured (``time.thread_time``) and the spin
+    scale (0..1) moves by :data:`DUTY_GAIN` times the share's distance to ``limit``
+    (more spin when under it, less when over).
+
+    Only the thread that made the guard measures (other threads see the last
+    scale). ``warn`` gets one line when the loop is over ``limit`` with no spin left:
+    its own work needs more than the share, and the kernel will stop it.
+    """
+
+    def __init__(
+        self,
+        limit: float,
+        *,
+        kernel_share: float | None = None,
+        warn: Callable[[str], None] | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+        cpu_clock: Callable[[], float] = time.thread_time,
+    ) -> None:
+        if not 0.0 < limit <= 1.0:
+            raise ValueError(f"duty limit must be a share in (0, 1], got {limit!r}")
+        self.limit = limit
+        self.kernel_share = kernel_share
+        self._warn = warn
+        self._clock, self._cpu_clock = clock, cpu_clock
+        self._thread = threading.get_ident()
+        self._scale = 1.0
+        self._wall_at = clock()
+        self._cpu_at = cpu_clock()
+        #: the highest share of a window so far, and the windows over the limit
+        self.peak_share = 0.0
+        self.windows_over = 0
+        self.warned = False
+
+    def scale(self) -> float:
+        """The spins' scale now (0..1); measures first when a window has passed."""
+        if threading.get_ident() == self._thread:
+            now = self._clock()
+            if now - self._wall_at >= DUTY_WINDOW_S:
+                self._measure(now)
+        return self._scale
+
+    def _measure(self, now: float) -> None:
+        cpu = self._cpu_clock()
+        share = (cpu - self._cpu_at) / (now - self._wall_at)
+        self._wall_at, self._cpu_at = now, cpu
+        self.peak_share = max(self.peak_share, share)
+        over = share > self.limit
+        if over:
+            self.windows_over += 1
+            if self._scale == 0.0 and not self.warned and self._warn is not None:
+                self.warned = True
+                kernel = (
+                    f"; the kernel stops realtime tasks above {self.kernel_share:.0%} of "
+                    "a core (kernel.sched_rt_runtime_us), for tens of ms: expect stalls"
+                    if self.kernel_share is not None
+                    else ""
+                )
+                self._warn(
+                    f"realtime loop on the processor {share:.0%} of the time with no spin "
+                    f"left (limit {self.limit:.0%}){kernel}"
+                )
+        self._scale = min(1.0, max(0.0, self._scale + DUTY_GAIN * (self.limit - share)))
+
+
+_guard: DutyGuard | None = None
+
+
+def duty_guard() -> DutyGuard | None:
+    """The guard on now (:func:`guard_duty`), if any."""
+    return _guard
+
+
+def guard_duty(guard: DutyGuard | None) -> DutyGuard | None:
+    """Put ``guard`` on for this process's spins (None: off); returns the previous one."""
+    global _guard
+    previous, _guard = _guard, guard
+    return previous
