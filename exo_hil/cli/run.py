@@ -78,13 +78,24 @@ def format_summary(res: SessionResult) -> str:
         else f"{NO_DATA} (lockstep: no wall-clock deadline)"
     )
 
-    # realtime: what of each period the master's own work took (the rest is headroom)
+    # realtime: what of each period the master's own work took (the rest is headroom),
+    # and its time on the processor, spins included (the kernel stops SCHED_FIFO loops
+    # over its realtime share of a second)
+    held = (
+        f" (its spins held under {res.duty_limit:.0%}, below the kernel's realtime share)"
+        if res.duty_limit
+        else ""
+    )
     work = [
         (
             "master work p50 / p99",
             f"{res.work_p50_s * 1e3:.2f} / {res.work_p99_s * 1e3:.2f} ms of the "
             f"{res.period_s * 1e3:g} ms period (a cycle less its wait for the slot)",
-        )
+        ),
+        (
+            "master on processor",
+            f"{res.cpu_share:.0%} of the run, at most {res.cpu_share_peak:.0%} in a second" + held,
+        ),
     ]
 
     def listed(values: list[int]) -> str:

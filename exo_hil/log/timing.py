@@ -126,3 +126,27 @@ def read(log: SessionLog) -> TimingSeries:
         log_s=np.array(cols[9], dtype=float),
         cpu_s=np.array(cols[10], dtype=float),
     )
+
+
+def processor_share(
+    cycle_s: NDArray[np.float64], cpu_s: NDArray[np.float64], window_s: float = 1.0
+) -> tuple[float, float]:
+    """The loop's time on the processor as a share of its wall time, over all the
+    cycles and at most in a window of ``window_s`` of wall time (the windows follow
+    one another from the first cycle; the last, partial one counts when it is the
+    only one). SCHED_FIFO loops are stopped by the kernel over its realtime share of
+    a second (``exo_hil.can.vbus.spin``), so the peak is the figure to hold under it.
+    (0, 0) without cycles."""
+    wall = float(np.sum(cycle_s))
+    if len(cycle_s) == 0 or wall <= 0.0:
+        return 0.0, 0.0
+    overall = float(np.sum(cpu_s)) / wall
+    start = np.cumsum(cycle_s) - cycle_s
+    # (a nanosecond's grace: a sum of a thousand 1 ms cycles is 0.9999999999999 s)
+    window = ((start + 1e-9) // window_s).astype(np.int64)
+    full = int(window[-1])  # the windows before the last one are whole
+    if full == 0:
+        return overall, overall
+    on = np.bincount(window, weights=cpu_s)[:full]
+    of = np.bincount(window, weights=cycle_s)[:full]
+    return overall, float(np.max(on / of))

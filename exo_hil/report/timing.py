@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from exo_hil.log import timing as timing_channel
-from exo_hil.log.timing import PART_PHRASES, PARTS, TimingSeries
+from exo_hil.log.timing import PART_PHRASES, PARTS, TimingSeries, processor_share
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,10 @@ class CycleTiming:
     #: the mean of each part a cycle, s (empty: a log from before the parts)
     mean_parts: dict[str, float]
     longest: LongestCycle
+    #: realtime: the master on the processor, a share of the wall time, and the
+    #: highest share in a second (0 in lockstep and in logs from before ``cpu_s``)
+    cpu_share: float = 0.0
+    cpu_share_peak: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-able dict."""
@@ -87,6 +91,8 @@ def cycle_timing(
     def pct(values: np.ndarray[Any, Any], q: float) -> float:
         return float(np.percentile(values, q))
 
+    share, peak = processor_share(cycle_s, series.cpu_s)
+
     return CycleTiming(
         clock=clock,
         period_s=period_s,
@@ -109,6 +115,8 @@ def cycle_timing(
             parts={name: float(v[k]) for name, v in parts.items()} if has_parts else {},
             cpu_s=float(series.cpu_s[k]),
         ),
+        cpu_share=share,
+        cpu_share_peak=peak,
     )
 
 
@@ -149,6 +157,13 @@ def describe(timing: CycleTiming) -> list[str]:
             f"p99 {ms(timing.work_p99_s)} ms of the {ms(timing.period_s)} ms period; "
             f"{timing.work_over_period} cycles over it"
         )
+        if timing.cpu_share > 0.0:
+            lines.append(
+                f"  the master on the processor {timing.cpu_share:.0%} of the time, at most "
+                f"{timing.cpu_share_peak:.0%} in a second (a SCHED_FIFO loop over the "
+                "kernel's realtime share of a second, 95% by default, is stopped for the "
+                "rest of it)"
+            )
     lines.append(
         "  mean a cycle: "
         + ", ".join(f"{name} {ms(v)}" for name, v in timing.mean_parts.items() if realtime or v)

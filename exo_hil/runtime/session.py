@@ -202,6 +202,7 @@ class Session(BringUp, Shutdown):
         if self._cpu_clock is not None:  # one reading a cycle: 1-2 µs, realtime only
             cpu_at = self._cpu_clock()
             cpu_s, self._cpu_at = cpu_at - self._cpu_at, cpu_at
+            self.on_cpu.append((cycle_s, cpu_s))
         if cycle_s > self.longest[0]:
             self.longest = (cycle_s, parts, cpu_s)
         self.work_s.append(cycle_s - parts[2])

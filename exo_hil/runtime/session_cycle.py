@@ -135,6 +135,8 @@ class SessionCycle:
         #: ``/timing`` (a cycle held off the processor shows as wall time without it)
         self._cpu_clock = time.thread_time if cfg.timing.clock == "realtime" else None
         self._cpu_at = 0.0
+        #: realtime: each cycle logged, its time and its processor time [s]
+        self.on_cpu: list[tuple[float, float]] = []
         #: per joint, the settings digest of the values read back (None: not yet read)
         self._digests: list[int] | None = None
         self._init_monitor()

@@ -190,6 +190,13 @@ class SessionResult:
     #: and 99th percentile: in realtime the period less it is the cycle's headroom [s]
     work_p50_s: float = 0.0
     work_p99_s: float = 0.0
+    #: realtime: the master's loop on the processor, a share of the run's wall time,
+    #: and the highest share in a second (0 in lockstep)
+    cpu_share: float = 0.0
+    cpu_share_peak: float = 0.0
+    #: the share its spins were held under, below the kernel's realtime share (0:
+    #: not guarded: no SCHED_FIFO, or a kernel that does not throttle)
+    duty_limit: float = 0.0
     bus_load: float | None = None
     #: the bus actually used: its python-can interface ("auto" resolved) and channel
     interface: str = ""

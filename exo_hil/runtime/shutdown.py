@@ -10,6 +10,7 @@ import can
 import numpy as np
 
 from exo_hil.can.messages import ControlWord, DriveState, FaultBits, Param, StopReason
+from exo_hil.can.vbus.spin import duty_guard
 from exo_hil.errors import DriveFaultError, ExoHilError, StatusTimeoutError
 from exo_hil.log import timing
 from exo_hil.metrics import chatter, rms_error
@@ -147,6 +148,11 @@ class Shutdown(SessionCycle):
             res.work_p50_s, res.work_p99_s = (
                 float(v) for v in np.percentile(self.work_s, [50.0, 99.0])
             )
+        if self.on_cpu:
+            cycle_s, cpu_s = np.array(self.on_cpu).T
+            res.cpu_share, res.cpu_share_peak = timing.processor_share(cycle_s, cpu_s)
+        guard = duty_guard()
+        res.duty_limit = guard.limit if guard is not None else 0.0
         res.rejected_frames = dict(self.master.counters.rejected)
         res.frames_sent = self.master.counters.frames_sent
         res.frames_received = self.master.counters.frames_received

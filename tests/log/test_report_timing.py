@@ -11,7 +11,7 @@ import pytest
 
 from exo_hil.cli.report import format_report, report_json
 from exo_hil.log import timing as timing_channel
-from exo_hil.log.timing import TimingSeries
+from exo_hil.log.timing import TimingSeries, processor_share
 from exo_hil.report.analysis import analyze
 from exo_hil.report.logfile import read_log
 from exo_hil.report.plots import plot_all
@@ -101,6 +101,41 @@ def test_realtime_names_a_cycle_held_off_the_processor() -> None:
     t = cycle_timing(busy, clock="realtime", period_s=1e-3, t0_ns=T0_NS)
     assert t is not None and "only" not in "\n".join(describe(t))
     assert t.work_over_period == 1
+
+
+def test_the_masters_share_of_the_processor_overall_and_in_its_busiest_second() -> None:
+    """2.5 s of 1 ms cycles: 40 % on the processor, but the second from 1 s to 2 s at
+    96 % (a loop the kernel would stop under SCHED_FIFO): the peak shows it."""
+    n = 2500
+    cycle = np.full(n, 1e-3)
+    cpu = np.full(n, 0.4e-3)
+    cpu[1000:2000] = 0.96e-3
+    overall, peak = processor_share(cycle, cpu)
+    assert overall == pytest.approx((1500 * 0.4 + 1000 * 0.96) / 2500)
+    assert peak == pytest.approx(0.96)
+    # the last, partial window (2-2.5 s) is not a second: not counted alone
+    cpu[2000:] = 1e-3
+    assert processor_share(cycle, cpu)[1] == pytest.approx(0.96)
+    # shorter than a second: the run is its only window
+    assert processor_share(cycle[:300], cpu[:300]) == pytest.approx((0.4, 0.4))
+    assert processor_share(np.zeros(0), np.zeros(0)) == (0.0, 0.0)
+    # cycles of uneven length: a window is a second of wall time, not 1000 cycles
+    long = np.concatenate([np.full(500, 2e-3), np.full(1000, 1e-3)])
+    busy = np.concatenate([np.full(500, 1e-3), np.full(1000, 0.9e-3)])
+    assert processor_share(long, busy)[1] == pytest.approx(0.5)
+
+    series = _series(n, stall_at=n, slot_s=6e-4)
+    series = TimingSeries(**{**series.__dict__, "cpu_s": cpu * 1.0})
+    series.cpu_s[2000:] = 0.4e-3
+    t = cycle_timing(series, clock="realtime", period_s=1e-3, t0_ns=T0_NS)
+    assert t is not None and t.cpu_share_peak == pytest.approx(0.96)
+    assert (
+        "  the master on the processor 62% of the time, at most 96% in a second (a "
+        "SCHED_FIFO loop over the kernel's realtime share"
+    ) in "\n".join(describe(t))
+    lockstep = cycle_timing(_series(), clock="lockstep", period_s=1e-3, t0_ns=T0_NS)
+    assert lockstep is not None and lockstep.cpu_share == 0.0
+    assert "on the processor" not in "\n".join(describe(lockstep))
 
 
 def test_a_log_from_before_the_parts_says_so() -> None:

@@ -277,3 +277,16 @@ def test_the_summary_gives_the_masters_work_a_cycle_as_its_log_does(tmp_path: Pa
         " ms of the 1 ms period (a cycle less its wait for the slot)"
     )
     assert "master work" not in format_summary(dataclasses.replace(result, clock="lockstep"))
+    # its time on the processor, as its log's cpu_s against its cycles' wall time
+    share = float(np.sum(cycles.cpu_s) / np.sum(cycles.cycle_time_s))
+    assert result.cpu_share == pytest.approx(share, rel=1e-9) and 0.0 < share < 1.05
+    assert result.cpu_share_peak == pytest.approx(result.cpu_share)  # under a second
+    (line,) = [x for x in format_summary(result).splitlines() if x.startswith("master on")]
+    want = (
+        f"master on processor     {result.cpu_share:.0%} of the run, at most "
+        f"{result.cpu_share_peak:.0%} in a second"
+    )
+    if result.duty_limit:  # SCHED_FIFO applied on a kernel that throttles it
+        assert result.duty_limit == pytest.approx(0.85)
+        want += " (its spins held under 85%, below the kernel's realtime share)"
+    assert line == want
