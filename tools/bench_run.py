@@ -505,7 +505,9 @@ def realtime_row(name: str, res: SessionResult, wall: float) -> str:
     return (
         f"realtime {name:<15} {res.reason[:20]:<20} jitter p50 {res.jitter_p50_s * 1e6:>5.0f} µs,"
         f" p99 {res.jitter_p99_s * 1e6:>6.0f} µs; overruns {res.overruns:>5} of {cycles}"
-        f" = {res.overruns / cycles * 100:6.3f} %; wall {wall:.1f} s"
+        f" = {res.overruns / cycles * 100:6.3f} %; wall {wall:.1f} s; master on the"
+        f" processor {res.cpu_share:.0%} (at most {res.cpu_share_peak:.0%} in a second"
+        + (f", spins held under {res.duty_limit:.0%})" if res.duty_limit else ")")
     )
 
 
