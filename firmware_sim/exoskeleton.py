@@ -38,6 +38,7 @@ import can
 from exo_hil.can.batch import RecvBatch, SendBatch, batch_io
 from exo_hil.can.codec import Codec
 from exo_hil.can.messages import DriveState, Message
+from exo_hil.can.vbus.spin import DUTY_WINDOW_S, duty_guard
 from exo_hil.errors import FirmwareError
 from firmware_sim.bank import make_bank
 from firmware_sim.bus_side import REJECT_REASONS, BusSide, reject_reason, status_window
@@ -382,7 +383,7 @@ class VirtualExoskeleton(BusSide):
         _log.warning(
             "drive %d: command watchdog tripped at %.4f s (wall clock %.4f): no valid "
             "command for %.1f ms (timeout %.1f ms; the last one arrived at %.4f s); "
-            "frames waited up to %.1f ms for this process in the last 1-2 s",
+            "frames waited up to %.1f ms for this process in the last 1-2 s%s",
             drive.node,
             now_s,
             now_s + wall_offset,
@@ -390,6 +391,7 @@ class VirtualExoskeleton(BusSide):
             drive.settings.watchdog_timeout_s * 1e3,
             last_valid_s,
             max(self._waited) * 1e3,
+            _processor_share(),
         )
 
     def _idle_heartbeat(self, waited_from: float) -> None:
@@ -505,3 +507,17 @@ class VirtualExoskeleton(BusSide):
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def _processor_share() -> str:
+    """Under SCHED_FIFO with the spins guarded: the most this process's loop was on the
+    processor in a guard window of the last second (at the kernel's realtime share
+    the kernel stops it; under the guard's limit a stall was the host's)."""
+    guard = duty_guard()
+    if guard is None:
+        return ""
+    return (
+        f"; this process on the processor at most {guard.recent_peak():.0%} of any "
+        f"{DUTY_WINDOW_S * 1e3:.0f} ms in the last second (its spins held under "
+        f"{guard.limit:.0%})"
+    )

@@ -597,6 +597,34 @@ def test_a_watchdog_trip_says_the_master_was_silent_and_this_process_was_not_hel
         assert waited < silence / 2  # the frames were read as they came
 
 
+def test_under_the_duty_guard_a_trip_says_how_busy_this_process_was(
+    codec: Codec, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Realtime under SCHED_FIFO: the warning adds this process's busiest window of the
+    last second, so a trip at the kernel's realtime share (the kernel stopped it) is
+    told apart from one under the guard's limit (a host's stall)."""
+    from exo_hil.can.vbus.spin import DutyGuard, guard_duty
+
+    guard = DutyGuard(0.85, clock=lambda: 0.0, cpu_clock=lambda: 0.0)
+    guard._recent = [0.42, 0.83, 0.61]
+    previous = guard_duty(guard)
+    try:
+        with _real_clock_rig(codec, "fw-trip-duty") as (master, exo):
+            _enabled_for_a_while(master, exo)
+            time.sleep(0.040)
+            _command_then_trips(master, exo, caplog)
+    finally:
+        guard_duty(previous)
+    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    assert told and all(
+        m.endswith(
+            "; this process on the processor at most 83% of any 50 ms in the last second "
+            "(its spins held under 85%)"
+        )
+        for m in told
+    ), told
+
+
 def test_a_watchdog_trip_says_when_frames_waited_for_the_drives_process(
     codec: Codec, caplog: pytest.LogCaptureFixture
 ) -> None:

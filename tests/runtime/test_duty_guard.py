@@ -82,6 +82,20 @@ def test_work_over_the_limit_leaves_no_spin_and_says_so_once() -> None:
     assert "above 95% of a core (kernel.sched_rt_runtime_us)" in loop.said[0]
 
 
+def test_the_recent_peak_is_the_busiest_window_of_about_the_last_second() -> None:
+    loop = Loop(0.3e-3, 0.0)
+    assert loop.guard.recent_peak() == 0.0
+    loop.run(0.5)
+    loop.work = 0.9e-3  # a busy tenth of a second ...
+    loop.run(0.1)
+    loop.work = 0.3e-3
+    loop.run(0.5)
+    assert loop.guard.recent_peak() == pytest.approx(0.9)
+    loop.run(1.0)  # ... a second ago
+    assert loop.guard.recent_peak() == pytest.approx(0.3)
+    assert loop.guard.peak_share == pytest.approx(0.9)
+
+
 def test_only_the_guarded_thread_measures() -> None:
     loop = Loop(0.95e-3, 0.0)
     loop.wall, loop.cpu = 1.0, 1.0  # a window's worth of full share

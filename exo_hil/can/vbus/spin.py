@@ -163,6 +163,8 @@ class DutyGuard:
         self.peak_share = 0.0
         self.windows_over = 0
         self.warned = False
+        #: the shares of the last windows, a second's worth (newest last)
+        self._recent: list[float] = []
 
     def scale(self) -> float:
         """The spins' scale now (0..1); measures first when a window has passed."""
@@ -172,11 +174,19 @@ class DutyGuard:
                 self._measure(now)
         return self._scale
 
+    def recent_peak(self) -> float:
+        """The highest share of the windows of about the last second (0: none yet)."""
+        return max(self._recent, default=0.0)
+
     def _measure(self, now: float) -> None:
         cpu = self._cpu_clock()
         share = (cpu - self._cpu_at) / (now - self._wall_at)
         self._wall_at, self._cpu_at = now, cpu
         self.peak_share = max(self.peak_share, share)
+        recent = self._recent
+        recent.append(share)
+        if len(recent) > round(1.0 / DUTY_WINDOW_S):
+            del recent[0]
         over = share > self.limit
         if over:
             self.windows_over += 1
