@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
-from exo_hil.can.vbus.spin import DUTY_MARGIN, DutyGuard, duty_guard, guard_duty, rt_share
+from exo_hil.can.vbus.spin import DUTY_MARGIN, DutyGuard, guard_duty, guarded, rt_share
 
 
 @dataclass
@@ -115,10 +115,7 @@ class RealtimeClock:
             self.skipped += lost
             target += lost * self.period_s
         remaining = target - now
-        spin = self.spin_s
-        guard = duty_guard()
-        if guard is not None:  # under SCHED_FIFO: within the kernel's realtime share
-            spin *= guard.scale()
+        spin = guarded(self.spin_s)  # under SCHED_FIFO: within the kernel's realtime share
         if remaining > spin:
             time.sleep(remaining - spin)
         while True:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -69,11 +70,7 @@ class SpinBudget:
 
     def budget(self) -> float:
         """The spin of the next wait [s] (shortened while a :class:`DutyGuard` is on)."""
-        spin = self._budget if self.adaptive else self.base_s
-        guard = _guard
-        if guard is not None:
-            spin *= guard.scale()
-        return spin
+        return guarded(self._budget if self.adaptive else self.base_s)
 
     def note(self, waited_s: float) -> None:
         """A wait that ended after ``waited_s`` (spun or slept); the budget is
@@ -164,7 +161,7 @@ class DutyGuard:
         self.windows_over = 0
         self.warned = False
         #: the shares of the last windows, a second's worth (newest last)
-        self._recent: list[float] = []
+        self._recent: deque[float] = deque(maxlen=round(1.0 / DUTY_WINDOW_S))
 
     def scale(self) -> float:
         """The spins' scale now (0..1); measures first when a window has passed."""
@@ -183,12 +180,8 @@ class DutyGuard:
         share = (cpu - self._cpu_at) / (now - self._wall_at)
         self._wall_at, self._cpu_at = now, cpu
         self.peak_share = max(self.peak_share, share)
-        recent = self._recent
-        recent.append(share)
-        if len(recent) > round(1.0 / DUTY_WINDOW_S):
-            del recent[0]
-        over = share > self.limit
-        if over:
+        self._recent.append(share)
+        if share > self.limit:
             self.windows_over += 1
             if self._scale == 0.0 and not self.warned and self._warn is not None:
                 self.warned = True
@@ -211,6 +204,12 @@ _guard: DutyGuard | None = None
 def duty_guard() -> DutyGuard | None:
     """The guard on now (:func:`guard_duty`), if any."""
     return _guard
+
+
+def guarded(spin_s: float) -> float:
+    """``spin_s`` as the guard on now scales it (unchanged without one)."""
+    guard = _guard
+    return spin_s if guard is None else spin_s * guard.scale()
 
 
 def guard_duty(guard: DutyGuard | None) -> DutyGuard | None:
