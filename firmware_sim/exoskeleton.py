@@ -346,7 +346,12 @@ class VirtualExoskeleton(BusSide):
         if self._batch_bus is not bus:
             self._batch_bus = bus
             self._send_batch, self._recv_batch = batch_io(bus)
-        waited_from = 0.0 if realtime else self._now_wall()
+        # realtime: when the bus was last found with nothing more to read. The periods
+        # that fell due run up to then, not up to now: held up after its last receive,
+        # this process has commands waiting that a drive on its own processor had
+        # already seen (read the clock after the receive, and they tripped the watchdog
+        # of drives whose master was never late)
+        drained = waited_from = self._now_wall()
         frames = self._recv_batch(timeout_s)  # a cycle's frames in one hand-over
         while frames:
             for frame in frames:
@@ -361,9 +366,11 @@ class VirtualExoskeleton(BusSide):
                     self._run_due_ticks(
                         self._arrival(frame) + self._wall0 if self._arrivals else None
                     )
+            if realtime:
+                drained = self._now_wall()
             frames = self._recv_batch(0.0)
-        if self.clock == "realtime":
-            self._run_due_ticks()
+        if realtime:
+            self._run_due_ticks(drained)
             now = self._now_wall()
             if now >= self._waited_until:
                 self._waited_until = now + 1.0

@@ -535,6 +535,41 @@ def test_a_held_up_drive_process_counts_the_commands_that_waited_from_their_arri
         ]
 
 
+def test_a_drive_process_held_up_after_its_last_receive_does_not_trip_on_its_master(
+    codec: Codec,
+) -> None:
+    """The drives' process finds the bus empty, then is held up 40 ms before it reads
+    its clock, while its master sends a command and a SYNC every period: the periods
+    that fell due run only up to when the bus was last found empty, and the commands
+    that waited count from their arrival, so no watchdog fault. (Run up to the clock
+    read after the stall, the periods judged the watchdog before those commands were
+    read: an arm8 realtime session safe-stopped with its master never late.)"""
+    with _real_clock_rig(codec, "fw-held-after-recv") as (master, exo):
+        _enabled_for_a_while(master, exo)
+        receive = exo._recv_batch
+        held = [True]
+
+        def held_up_once(timeout: float | None) -> list[can.Message]:
+            frames = receive(timeout)
+            if not frames and held[0]:
+                held[0] = False
+                end = time.monotonic() + 0.040
+                while time.monotonic() < end:  # this process is not running meanwhile
+                    master.command(CW.ENABLE, ARM)
+                    master.sync()
+                    time.sleep(0.001)
+            return frames
+
+        exo._recv_batch = held_up_once
+        exo.poll(0.0)
+        assert not held[0]  # the stall happened after the bus was found empty
+        exo.poll(0.0)  # the frames that waited
+        assert all(d.state is DriveState.ENABLED for d in exo.drives), [
+            (d.state, d.faults) for d in exo.drives
+        ]
+        assert all(d.commands >= 30 for d in exo.drives)
+
+
 def test_a_silent_master_trips_the_watchdog_though_the_drive_process_was_held_up_too(
     codec: Codec,
 ) -> None:
