@@ -114,6 +114,9 @@ class PollingMaster:
                 raise SessionInterrupted("interrupted while waiting for the drives")
             remaining = deadline - self._now()
             if remaining <= 0:
+                # held up since the last poll, this process may not have read what came
+                # in time: the bus once more before the wait is judged
+                self.poll(0.0)
                 return done()
             if self.service is not None:
                 self.service()
