@@ -266,7 +266,12 @@ class Cia402Exoskeleton(VirtualExoskeleton):
                 return
             self._on_nmt(data[0], data[1])
         elif fid == f.HEARTBEAT_BASE + f.MASTER_NODE_ID:
-            now = self._now_wall() - self._wall0 if self._realtime else self._t
+            # on the real clock from its arrival, as the SYNCs the consumer is checked at
+            # (read late, a heartbeat counted as fresher than it was)
+            if self._arrivals:
+                now = self._arrival(frame)
+            else:
+                now = self._now_wall() - self._wall0 if self._realtime else self._t
             for node in self.nodes.values():
                 node.master_heartbeat_s = now
         elif f.RPDO1_BASE < fid <= f.RPDO1_BASE + 0x7F:

@@ -226,3 +226,30 @@ def test_short_rpdo_is_rejected_and_counted() -> None:
     assert rig.exo.drives[0].rejects == {"dlc": 1}
     cmd, _, _, payload = rig.sdo(f.sdo_upload_request(1, 0x2002, 0))
     assert f.expedited_data(cmd, payload) == (1).to_bytes(4, "little")
+
+
+def test_realtime_a_master_heartbeat_read_late_counts_from_its_arrival() -> None:
+    """Realtime on the real clock: the drives' process is held up 40 ms after the
+    master's heartbeat came; the heartbeat consumer counts it from its arrival, as it
+    does the SYNCs it is checked at (counted from its reading, it was 40 ms fresher
+    than it was, and a lost master tripped that much later)."""
+    import time
+
+    cfg = load_config("cia402", overrides={"timing.duration_s": 1.0})
+    buses = [can.Bus(interface="virtual", channel="cia402-hb-late") for _ in range(2)]
+    try:
+        exo = Cia402Exoskeleton(buses[1], exoskeleton_spec(cfg), clock="realtime")
+        try:
+            buses[0].send(f.heartbeat(f.MASTER_NODE_ID, f.NmtState.OPERATIONAL))
+            sent = time.monotonic() - exo._wall0
+            time.sleep(0.040)  # the drives' process is held up
+            exo.poll(0.0)
+            seen = {cn.master_heartbeat_s for cn in exo.nodes.values()}
+            assert len(seen) == 1
+            (at,) = seen
+            assert at is not None and abs(at - sent) < 0.010, (at, sent)
+        finally:
+            exo.close()
+    finally:
+        for bus in buses:
+            bus.shutdown()
