@@ -204,6 +204,8 @@ class VirtualExoskeleton(BusSide):
         # one before (what a watchdog trip is told against: _watchdog_tripped)
         self._waited = [0.0, 0.0]
         self._waited_until = self._wall0 + 1.0
+        self._last_wait = 0.0  # how long the last frame read waited for this process
+        self._sync_read = (0.0, 0.0)  # the last SYNC's arrival (drives' clock), its wait
         if self._realtime:
             for d in self.drives:
                 d.on_watchdog = self._watchdog_tripped
@@ -254,7 +256,7 @@ class VirtualExoskeleton(BusSide):
         if not self._arrivals or not frame.timestamp:
             return self._t
         now = self._now_wall()
-        waited = time.time() - frame.timestamp
+        waited = self._last_wait = time.time() - frame.timestamp
         if waited > self._waited[0]:
             self._waited[0] = waited
         at = now - waited - self._wall0
@@ -277,6 +279,7 @@ class VirtualExoskeleton(BusSide):
         wall = self._now_wall()
         if self._arrivals:
             wall = min(wall, at + self._wall0)
+            self._sync_read = (at, self._last_wait)
         self._last_activity = wall
         realtime = self._realtime
         if realtime:
@@ -387,17 +390,35 @@ class VirtualExoskeleton(BusSide):
         master's silence; the longest a frame waited for this process tells a host
         stall here apart (the master's log cannot: it is stamped with its cycles)."""
         wall_offset = time.time() - self._now_wall() + self._wall0
+        silence = now_s - last_valid_s
+        sync_at, sync_wait = self._sync_read
+        # how long a SYNC of the silence waited for this process: the master's statuses
+        # were that late, and a master waits for them before it commands
+        held = sync_wait if last_valid_s < sync_at <= now_s else 0.0
+        timeout = drive.settings.watchdog_timeout_s
+        if held > 0.0 and silence - held <= timeout:
+            verdict = (
+                f"this process was itself held up {held * 1e3:.1f} ms of that silence, a "
+                "stall of this host (a master waits for the drives' statuses before it "
+                "commands: drives on processors of their own would have answered in time)"
+            )
+        else:
+            verdict = (
+                f"the master was silent (this process was held up {held * 1e3:.1f} ms of "
+                "that silence)"
+            )
         _log.warning(
             "drive %d: command watchdog tripped at %.4f s (wall clock %.4f): no valid "
             "command for %.1f ms (timeout %.1f ms; the last one arrived at %.4f s); "
-            "frames waited up to %.1f ms for this process in the last 1-2 s%s",
+            "frames waited up to %.1f ms for this process in the last 1-2 s: %s%s",
             drive.node,
             now_s,
             now_s + wall_offset,
-            (now_s - last_valid_s) * 1e3,
-            drive.settings.watchdog_timeout_s * 1e3,
+            silence * 1e3,
+            timeout * 1e3,
             last_valid_s,
             max(self._waited) * 1e3,
+            verdict,
             _processor_share(),
         )
 

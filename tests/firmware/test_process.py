@@ -630,6 +630,11 @@ def test_a_watchdog_trip_says_the_master_was_silent_and_this_process_was_not_hel
         assert timeout == 20.0
         assert silence >= 40.0
         assert waited < silence / 2  # the frames were read as they came
+    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    assert told and all(
+        re.search(r": the master was silent \(this process was held up 0\.\d ms of that", m)
+        for m in told
+    ), told
 
 
 def test_under_the_duty_guard_a_trip_says_how_busy_this_process_was(
@@ -678,6 +683,36 @@ def test_a_watchdog_trip_says_when_frames_waited_for_the_drives_process(
     for silence, _, waited in trips.values():
         assert 25.0 <= silence < 50.0  # the silence after the commands, not the stall
         assert waited >= 55.0  # the first frames of the stall waited through all of it
+    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    # the last SYNC of the stall waited through the master's silence too
+    assert told and all(
+        re.search(r": this process was itself held up (2\d|3\d)\.\d ms of that silence, a stall", m)
+        for m in told
+    ), told
+
+
+def test_a_watchdog_trip_says_this_process_was_held_up_while_its_master_waited(
+    codec: Codec, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A session's master sends a command and a SYNC, then waits for the statuses; the
+    drives' process is held up 40 ms before it reads them (a SIGSTOP, a host's stall).
+    The trip is real (no command for 40 ms), and its warning says whose it was: this
+    process was held up through the silence."""
+    caplog.set_level("WARNING", logger="firmware_sim.exoskeleton")
+    with _real_clock_rig(codec, "fw-trip-ours") as (master, exo):
+        _enabled_for_a_while(master, exo)
+        master.command(CW.ENABLE, ARM)
+        master.sync()
+        time.sleep(0.040)  # the drives' process is stopped; the master waits for them
+        exo.poll(0.0)
+        assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
+    trips = _trips(caplog)
+    assert set(trips) == set(NODES), caplog.text
+    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    assert all(
+        re.search(r": this process was itself held up (3\d|4\d)\.\d ms of that silence", m)
+        for m in told
+    ), told
 
 
 def test_lockstep_drives_say_nothing_of_a_watchdog_trip(
