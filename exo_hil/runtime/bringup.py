@@ -57,6 +57,10 @@ class BringUp(SessionCycle):
         self.master.wait_for_drives(cfg.session.heartbeat_timeout_s, max(self.period_s, 0.01))
         self._verify_settings()
         self._refuse_other_senders()
+        # the first cycle on the clock starts now: the wait for the drives above was no
+        # cycle of the master's, and it is not an overrun (it once counted as one, with
+        # the 100-odd periods the bring-up took, in every realtime session)
+        self.clock.start(self.cycle)
         for target in (ControlWord.READY, ControlWord.ENABLE):
             want = DriveState.READY if target is ControlWord.READY else DriveState.ENABLED
             for _ in range(100):

@@ -74,11 +74,65 @@ def test_the_run_phase_starts_the_clock_at_the_cycle_after_the_move(
     assert result.exit_code == 0, result.reason
     (clock,) = clocks
     move_cycles = round(0.3 / 0.001) + 1
-    assert clock.starts[0] == 0
-    assert len(clock.starts) == 2
+    # the session, then its first cycle after the wait for the drives
+    assert clock.starts[:2] == [0, 0], clock.starts
+    assert len(clock.starts) == 3
     # start-up cycles (ready, enable) + the move's, then the run goes on from there
-    assert clock.starts[1] >= move_cycles, clock.starts
-    assert clock.starts[1] <= result.cycles - result.run_cycles, clock.starts
+    assert clock.starts[2] >= move_cycles, clock.starts
+    assert clock.starts[2] <= result.cycles - result.run_cycles, clock.starts
+
+
+class _SkipRecordingClock(RealtimeClock):
+    """A realtime clock that records the periods lost after each cycle's wait."""
+
+    after: list[tuple[int, int]]
+
+    def wait_cycle(self, k: int) -> float:
+        late = super().wait_cycle(k)
+        self.after.append((k, self.skipped))
+        return late
+
+
+def test_the_wait_for_the_drives_is_not_an_overrun(
+    vbus_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The drives take 100 ms to answer: the first cycle on the clock starts after
+    that, with no period lost (the wait once counted as an overrun of 100 periods in
+    every realtime session: its figures, the log's time and a stop's explanation)."""
+    from exo_hil.profiles.exo_master import DriveMaster
+
+    clocks: list[_SkipRecordingClock] = []
+
+    def make_clock(kind: str, period_s: float) -> _SkipRecordingClock:
+        assert kind == "realtime"
+        clock = _SkipRecordingClock(period_s)
+        clock.after = []
+        clocks.append(clock)
+        return clock
+
+    wait = DriveMaster.wait_for_drives
+
+    def slow_drives(self: DriveMaster, timeout_s: float, sync_period_s: float) -> None:
+        wait(self, timeout_s, sync_period_s)
+        time.sleep(0.100)
+
+    monkeypatch.setattr("exo_hil.runtime.runner.make_clock", make_clock)
+    monkeypatch.setattr(DriveMaster, "wait_for_drives", slow_drives)
+    cfg = load_config(
+        None,
+        overrides={
+            "bus.channel": "vcan-rt-bringup",
+            "timing.clock": "realtime",
+            "timing.duration_s": 0.05,
+            "session.ramp_down_s": 0.05,
+        },
+        environ={},
+    )
+    result = run_with_attempts(lambda: run_session(cfg, RunOptions(log_path=None, sim="inprocess")))
+    assert result.exit_code == 0, result.reason
+    clock = clocks[-1]
+    _, first_skipped = clock.after[0]
+    assert first_skipped < HICCUP_PERIODS, clock.after[:3]
 
 
 def test_realtime_session_with_a_start_move_meets_no_watchdog(vbus_dir: Path) -> None:
