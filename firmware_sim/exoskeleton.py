@@ -386,9 +386,12 @@ class VirtualExoskeleton(BusSide):
 
     def _watchdog_tripped(self, drive: ReferenceDrive, now_s: float, last_valid_s: float) -> None:
         """Realtime: say whose silence tripped ``drive``'s command watchdog. The drives
-        judge it on the bus's clock (a frame counts from its arrival), so a trip is the
-        master's silence; the longest a frame waited for this process tells a host
-        stall here apart (the master's log cannot: it is stamped with its cycles)."""
+        judge it on the bus's clock (a frame counts from its arrival), so a trip is a
+        silence on the bus; the longest a frame waited for this process tells a host
+        stall here apart (the master's log cannot: it is stamped with its cycles), and
+        how long the SYNC of that silence waited for it says whose silence it was: a
+        master waits for the statuses that SYNC asks for before it commands, so a drives'
+        process held up longer than the timeout trips them by itself."""
         wall_offset = time.time() - self._now_wall() + self._wall0
         silence = now_s - last_valid_s
         sync_at, sync_wait = self._sync_read
