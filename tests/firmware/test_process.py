@@ -602,6 +602,11 @@ def _trips(caplog: pytest.LogCaptureFixture) -> dict[int, tuple[float, float, fl
     return out
 
 
+def _trip_messages(caplog: pytest.LogCaptureFixture) -> list[str]:
+    """The drives' trip warnings, whole."""
+    return [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+
+
 def _command_then_trips(
     master: Master, exo: VirtualExoskeleton, caplog: pytest.LogCaptureFixture
 ) -> dict[int, tuple[float, float, float]]:
@@ -630,7 +635,7 @@ def test_a_watchdog_trip_says_the_master_was_silent_and_this_process_was_not_hel
         assert timeout == 20.0
         assert silence >= 40.0
         assert waited < silence / 2  # the frames were read as they came
-    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    told = _trip_messages(caplog)
     assert told and all(
         re.search(r": the master was silent \(this process was held up 0\.\d ms of that", m)
         for m in told
@@ -655,7 +660,7 @@ def test_under_the_duty_guard_a_trip_says_how_busy_this_process_was(
             _command_then_trips(master, exo, caplog)
     finally:
         guard_duty(previous)
-    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    told = _trip_messages(caplog)
     assert told and all(
         m.endswith(
             "; this process on the processor at most 83% of any 50 ms in the last second "
@@ -683,7 +688,7 @@ def test_a_watchdog_trip_says_when_frames_waited_for_the_drives_process(
     for silence, _, waited in trips.values():
         assert 25.0 <= silence < 50.0  # the silence after the commands, not the stall
         assert waited >= 55.0  # the first frames of the stall waited through all of it
-    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    told = _trip_messages(caplog)
     # the last SYNC of the stall waited through the master's silence too
     assert told and all(
         re.search(r": this process was itself held up (2\d|3\d)\.\d ms of that silence, a stall", m)
@@ -708,7 +713,7 @@ def test_a_watchdog_trip_says_this_process_was_held_up_while_its_master_waited(
         assert all(d.faults & FaultBits.WATCHDOG for d in exo.drives)
     trips = _trips(caplog)
     assert set(trips) == set(NODES), caplog.text
-    told = [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
+    told = _trip_messages(caplog)
     assert all(
         re.search(r": this process was itself held up (3\d|4\d)\.\d ms of that silence", m)
         for m in told
