@@ -42,6 +42,7 @@ class BringUp(SessionCycle):
         deadline = time.monotonic() + LISTEN_S
         while (left := deadline - time.monotonic()) > 0:
             master.poll(min(left, 0.01))
+        master.poll(0.0)  # what came in the window and is still unread (held up)
         self._refuse_other_senders()
 
     def _refuse_other_senders(self) -> None:

@@ -116,10 +116,16 @@ def _busy_bus(bus: can.BusABC, codec: Codec, channel: str, heard: list[can.Messa
     ``heard`` (the log records them as another sender's)."""
     seen: dict[str, int] = {}
     deadline = time.monotonic() + LISTEN_S
-    while (left := deadline - time.monotonic()) > 0:
-        frame = bus.recv(min(left, 0.01))
+    while True:
+        left = deadline - time.monotonic()
+        if left <= -LISTEN_S:  # a bus that never falls quiet: the window is long over
+            break
+        # past the window, what came in it and is still unread (this process held up)
+        frame = bus.recv(min(left, 0.01) if left > 0 else 0.0)
         if frame is None:
-            continue
+            if left > 0:
+                continue
+            break
         try:
             codec.decode(frame)
         except FrameError:  # noise is not a session
@@ -253,14 +259,15 @@ def _await_ready(peer: _Peer, timeout_s: float) -> tuple[int, str] | None:
     seen = b""
     while True:
         left = deadline - time.monotonic()
-        if left <= 0:
+        # past the deadline, one more look (held up, this process may not have read it)
+        readable, _, _ = select.select([peer.ready_fd], [], [], min(max(left, 0.0), 0.5))
+        if not readable:
+            if left > 0:
+                continue
             return 5, (
                 f"the virtual exoskeleton (exo-hil firmware, pid {peer.proc.pid}) did not "
                 f"report ready within {timeout_s:g} s of its start"
             )
-        readable, _, _ = select.select([peer.ready_fd], [], [], min(left, 0.5))
-        if not readable:
-            continue
         chunk = os.read(peer.ready_fd, 64)
         seen += chunk
         if READY_LINE in seen:
