@@ -80,3 +80,36 @@ def test_a_ready_line_written_while_the_session_was_held_up_counts(
         proc.wait()
         os.close(read_end)
         os.close(write_end)
+
+
+def test_the_session_listens_once_more_after_its_window_before_it_starts_drives() -> None:
+    """The bring-up's listening window (a session on real drives): the master polls, is
+    held up past the window while another master's SYNCs come, and reads them once
+    more before the refusal is judged."""
+    from types import SimpleNamespace
+
+    from exo_hil.errors import SecondMasterError
+    from exo_hil.runtime.bringup import BringUp
+
+    heard: list[str] = []
+    pending: list[str] = []
+
+    def poll(timeout_s: float) -> int:
+        if not heard and not pending:
+            time.sleep(LISTEN_S * 1.5)  # held up; another master's SYNC meanwhile
+            pending.append("SYNC")
+            return 0
+        heard.extend(pending)
+        pending.clear()
+        return len(heard)
+
+    def error(before_start: bool = False) -> SecondMasterError | None:
+        return SecondMasterError("another drive master: SYNC") if heard else None
+
+    session = SimpleNamespace(
+        master=SimpleNamespace(service=None, poll=poll),
+        watch=SimpleNamespace(error=error),
+    )
+    session._refuse_other_senders = lambda: BringUp._refuse_other_senders(session)  # type: ignore[arg-type]
+    with pytest.raises(SecondMasterError, match="another drive master"):
+        BringUp._listen_for_masters(session)  # type: ignore[arg-type]
