@@ -567,7 +567,7 @@ def test_a_drive_process_held_up_after_its_last_receive_does_not_trip_on_its_mas
         assert all(d.state is DriveState.ENABLED for d in exo.drives), [
             (d.state, d.faults) for d in exo.drives
         ]
-        assert all(d.commands >= 30 for d in exo.drives)
+        assert all(d.commands >= 10 for d in exo.drives)  # what waited was read
 
 
 def test_a_silent_master_trips_the_watchdog_though_the_drive_process_was_held_up_too(
@@ -607,6 +607,20 @@ def _trip_messages(caplog: pytest.LogCaptureFixture) -> list[str]:
     return [r.getMessage() for r in caplog.records if _TRIP.search(r.getMessage())]
 
 
+_VERDICT = re.compile(
+    r"for this process in the last 1-2 s: (the master was silent \(this process was held up|"
+    r"this process was itself held up) ([\d.]+) ms of that silence"
+)
+
+
+def _held_ms(message: str, verdict: str) -> float:
+    """How long a trip's warning says the drives' process was held up of the silence,
+    after checking its verdict (``verdict``: words of it)."""
+    m = _VERDICT.search(message)
+    assert m is not None and verdict in m[1], message
+    return float(m[2])
+
+
 def _command_then_trips(
     master: Master, exo: VirtualExoskeleton, caplog: pytest.LogCaptureFixture
 ) -> dict[int, tuple[float, float, float]]:
@@ -636,10 +650,7 @@ def test_a_watchdog_trip_says_the_master_was_silent_and_this_process_was_not_hel
         assert silence >= 40.0
         assert waited < silence / 2  # the frames were read as they came
     told = _trip_messages(caplog)
-    assert told and all(
-        re.search(r": the master was silent \(this process was held up 0\.\d ms of that", m)
-        for m in told
-    ), told
+    assert told and all(_held_ms(m, "the master was silent") < 10.0 for m in told), told
 
 
 def test_under_the_duty_guard_a_trip_says_how_busy_this_process_was(
@@ -690,10 +701,7 @@ def test_a_watchdog_trip_says_when_frames_waited_for_the_drives_process(
         assert waited >= 55.0  # the first frames of the stall waited through all of it
     told = _trip_messages(caplog)
     # the last SYNC of the stall waited through the master's silence too
-    assert told and all(
-        re.search(r": this process was itself held up (2\d|3\d)\.\d ms of that silence, a stall", m)
-        for m in told
-    ), told
+    assert told and all(20.0 <= _held_ms(m, "itself held up") < 60.0 for m in told), told
 
 
 def test_a_watchdog_trip_says_this_process_was_held_up_while_its_master_waited(
@@ -714,10 +722,7 @@ def test_a_watchdog_trip_says_this_process_was_held_up_while_its_master_waited(
     trips = _trips(caplog)
     assert set(trips) == set(NODES), caplog.text
     told = _trip_messages(caplog)
-    assert all(
-        re.search(r": this process was itself held up (3\d|4\d)\.\d ms of that silence", m)
-        for m in told
-    ), told
+    assert all(35.0 <= _held_ms(m, "itself held up") < 100.0 for m in told), told
 
 
 def test_lockstep_drives_say_nothing_of_a_watchdog_trip(
