@@ -256,6 +256,11 @@ def _await_ready(peer: _Peer, timeout_s: float) -> tuple[int, str] | None:
     did not report ready within ``timeout_s``.
     """
     deadline = time.monotonic() + timeout_s
+    late = (
+        5,
+        f"the virtual exoskeleton (exo-hil firmware, pid {peer.proc.pid}) did not "
+        f"report ready within {timeout_s:g} s of its start",
+    )
     seen = b""
     while True:
         left = deadline - time.monotonic()
@@ -264,14 +269,13 @@ def _await_ready(peer: _Peer, timeout_s: float) -> tuple[int, str] | None:
         if not readable:
             if left > 0:
                 continue
-            return 5, (
-                f"the virtual exoskeleton (exo-hil firmware, pid {peer.proc.pid}) did not "
-                f"report ready within {timeout_s:g} s of its start"
-            )
+            return late
         chunk = os.read(peer.ready_fd, 64)
         seen += chunk
         if READY_LINE in seen:
             return None
+        if chunk and left <= 0:  # that look found no ready line
+            return late
         if not chunk:  # EOF: the child closed its end, i.e. it has ended
             try:
                 code = peer.proc.wait(5.0)
