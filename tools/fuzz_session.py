@@ -263,8 +263,7 @@ def _expect(codec: Codec, frames: list[can.Message], res: FuzzResult) -> None:
 
 def run_fuzz(frames: list[can.Message], workdir: Path, *, per_sync: int = 4) -> FuzzResult:
     """One fuzzing session with ``frames`` (``EXOHIL_VBUS_DIR`` must be a fresh dir)."""
-    from exo_hil.report.analysis import analyze
-    from exo_hil.report.logfile import read_log
+    from exo_hil.report.analysis import analyze, read_for_analysis
 
     codec = Codec.load("exo.dbc")
     res = FuzzResult()
@@ -308,7 +307,7 @@ def run_fuzz(frames: list[can.Message], workdir: Path, *, per_sync: int = 4) -> 
         res.master_rejected = sum((data.get("rejected_frames") or {}).values())
         res.session_reason = str(data.get("reason", ""))
     if log_path.exists():
-        res.violations = analyze(read_log(log_path), keep_series=False).violations
+        res.violations = analyze(read_for_analysis(log_path), keep_series=False).violations
     res.wall_s = time.monotonic() - t0
     return res
 

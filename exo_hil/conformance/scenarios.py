@@ -157,11 +157,10 @@ def _log_figures(
 ) -> None:
     """Violations, truncation and frames lost from the log vs the listener."""
     from exo_hil.log import can as can_channel
-    from exo_hil.report.analysis import analyze
-    from exo_hil.report.logfile import read_log
+    from exo_hil.report.analysis import analyze, read_for_analysis
 
     try:
-        slog = read_log(log_path)
+        slog = read_for_analysis(log_path)
     except ExoHilError as err:
         out.detail += f" log unreadable: {err}"
         return

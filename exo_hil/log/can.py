@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
+from exo_hil.log.messages import Messages, Packed
 from exo_hil.log.schema import message_class, project_schema
 
 TOPIC = "/can"
@@ -143,9 +144,32 @@ def read(log: SessionLog) -> list[CanFields]:
     cached = log.cache.get("can_fields")
     if cached is not None:
         return cached  # type: ignore[no-any-return]
-    out = [_fields(f) for f in _frames(log, count=_first_count(log))]
+    if log.streamed(TOPIC):  # read with reader(): from the columns
+        out = _from_columns(columns(log))
+    else:
+        out = [_fields(f) for f in _frames(log, count=_first_count(log))]
     log.cache["can_fields"] = out
     return out
+
+
+def _from_columns(cols: CanColumns, rows: NDArray[np.intp] | None = None) -> list[CanFields]:
+    """:data:`CanFields` of the frames of ``cols`` (those of ``rows``, if given)."""
+    if rows is None:
+        rows = np.arange(cols.count)
+    fields = zip(
+        (cols.t_ns[rows].astype(np.uint64)).tolist(),
+        cols.ident[rows].tolist(),
+        cols.extended[rows].tolist(),
+        cols.fd[rows].tolist(),
+        cols.brs[rows].tolist(),
+        cols.error[rows].tolist(),
+        cols.rx[rows].tolist(),
+        cols.length[rows].tolist(),
+        rows.tolist(),
+        strict=True,
+    )
+    payload = cols.payload
+    return [(*f, payload[row, :n].tobytes()) for *f, n, row in fields]  # type: ignore[misc]
 
 
 @dataclass
@@ -178,25 +202,86 @@ def columns(log: SessionLog) -> CanColumns:
     Columnar (:mod:`exo_hil.log.skeleton`): the batches of a steady session repeat
     the same frame kinds in the same order, so each batch layout's times and payloads
     are slices of its byte matrix; what no skeleton takes is parsed one message at a
-    time, as :func:`read` does, which this agrees with frame for frame."""
-    cached = log.cache.get("can_columns")
+    time, as :func:`read` does, which this agrees with frame for frame. A log read
+    with :func:`reader` has the columns already."""
+    cached = log.cache.get(_KEY)
     if cached is not None:
         return cached  # type: ignore[no-any-return]
-    raw = log.raw(TOPIC)
+    whole = Reader(log)
+    whole.feed(log.packed(TOPIC))
+    whole.finish()
+    return whole.result()
+
+
+def reader(log: SessionLog) -> Reader:
+    """What :func:`~exo_hil.log.file.read_log` streams ``/can`` through."""
+    return Reader(log)
+
+
+#: where the columns are kept in ``log.cache``
+_KEY = "can_columns"
+
+
+class Reader:
+    """:func:`columns`, batch by batch (a :class:`~exo_hil.log.file.TopicReader`)."""
+
+    def __init__(self, log: SessionLog) -> None:
+        self.log = log
+        self.count = _first_count(log)  # the one reader of the log to count damage
+        self.parts: list[CanColumns] = []
+
+    def feed(self, messages: Packed) -> None:
+        """Decode one batch of ``/can`` messages."""
+        self.parts.append(_columns(self.log, messages, count=self.count))
+
+    def result(self) -> CanColumns:
+        """The columns of every batch fed."""
+        if len(self.parts) == 1:
+            return self.parts[0]
+        parts = self.parts or [_columns(self.log, Messages().packed(), count=False)]
+        longest = max(p.payload.shape[1] for p in parts)
+        payload = np.zeros((sum(p.count for p in parts), longest), dtype=np.uint8)
+        at = 0
+        for p in parts:
+            payload[at : at + p.count, : p.payload.shape[1]] = p.payload
+            at += p.count
+        join = np.concatenate
+        return CanColumns(
+            t_ns=join([p.t_ns for p in parts]),
+            ident=join([p.ident for p in parts]),
+            extended=join([p.extended for p in parts]),
+            fd=join([p.fd for p in parts]),
+            brs=join([p.brs for p in parts]),
+            error=join([p.error for p in parts]),
+            rx=join([p.rx for p in parts]),
+            foreign=join([p.foreign for p in parts]),
+            length=join([p.length for p in parts]),
+            payload=payload,
+        )
+
+    def finish(self) -> None:
+        """Keep the columns for :func:`columns`."""
+        out = self.result()
+        self.parts = [out]
+        self.log.cache[_KEY] = out
+
+
+def _columns(log: SessionLog, messages: Packed, *, count: bool) -> CanColumns:
+    """:class:`CanColumns` of ``messages``; with ``count``, their damaged messages are
+    counted in ``log.undecodable``."""
     cls = message_class(SCHEMA_NAME, schema_data())
-    messages = [d for _, d in raw]
     grouping = skeleton.group(messages, lambda data: _Batch.of(data, cls))
     alone = skeleton.parse_alone(grouping, messages, cls, lambda m: list(m.frames))
     which, sks = grouping.which, grouping.skeletons
     damaged = int((which == skeleton.DAMAGED).sum())
-    if _first_count(log) and damaged:
+    if count and damaged:
         log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + damaged
-    per_message = np.zeros(len(raw), dtype=np.int64)
+    per_message = np.zeros(len(messages), dtype=np.int64)
     for s, sk in enumerate(sks):
         per_message[which == s] = len(sk.meta)
     for i, frames in alone.items():
         per_message[i] = len(frames)
-    start = np.concatenate(([0], np.cumsum(per_message)[:-1])) if len(raw) else per_message
+    start = np.concatenate(([0], np.cumsum(per_message)[:-1])) if len(messages) else per_message
     total = int(per_message.sum())
     longest = max(
         [int(sk.meta[:, _LEN].max(initial=0)) for sk in sks]
@@ -234,7 +319,6 @@ def columns(log: SessionLog) -> CanColumns:
         length=meta[:, _LEN].copy(),
         payload=payload,
     )
-    log.cache["can_columns"] = out
     return out
 
 
@@ -304,6 +388,9 @@ _FRAME_FIELDS = {1: wire.I64, 9: wire.LEN, **{n: wire.VARINT for n in range(2, 9
 
 def foreign(log: SessionLog) -> list[CanFields]:
     """The frames of ``/can`` that another sender put on the bus (sender ``FOREIGN``)."""
+    if log.streamed(TOPIC):  # read with reader(): from the columns
+        cols = columns(log)
+        return _from_columns(cols, np.flatnonzero(cols.foreign))
     # a damaged message is :func:`read`'s to count
     return [_fields(f) for f in _frames(log, count=False) if f.sender == 1]
 

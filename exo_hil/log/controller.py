@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
+from exo_hil.log.messages import Packed
 from exo_hil.log.schema import message_class, project_schema
 
 TOPIC = "/controller"
@@ -200,26 +201,78 @@ def read(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
     Columnar (:mod:`exo_hil.log.skeleton`): the messages of one info layout differ
     only in their numbers, so each entry's numbers are one slice of its layout's byte
     matrix; what no skeleton takes is parsed one message at a time, as
-    :func:`read_reference` does, which this reader agrees with bit for bit."""
-    raw = log.raw(TOPIC)
-    cls = message_class(SCHEMA_NAME, schema_data())
-    messages = [d for _, d in raw]
-    grouping = skeleton.group(messages, lambda data: _Skeleton.of(data, cls))
-    alone = skeleton.parse_alone(grouping, messages, cls, _texts_and_entries)
-    which = grouping.which
-    bad = int((which == skeleton.DAMAGED).sum())
-    if bad:
-        log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
-    kept = np.flatnonzero(which != skeleton.DAMAGED)
-    where = which[kept]
-    sks = grouping.skeletons
-    texts = [
-        (sks[s].phase, sks[s].law) if s >= 0 else alone[row][:2]
-        for row, s in zip(kept.tolist(), where.tolist(), strict=True)
-    ]
-    values = _columns(kept, where, sks, grouping.matrices, alone, keys)
-    times = np.fromiter((raw[i][0] for i in kept.tolist()), dtype=np.int64, count=len(kept))
-    return ControllerSeries(times, [p for p, _ in texts], [w for _, w in texts], values)
+    :func:`read_reference` does, which this reader agrees with bit for bit. A log
+    read with :func:`reader` has the series already (every entry)."""
+    cached = log.cache.get(_KEY)
+    if isinstance(cached, ControllerSeries):
+        if keys is None:
+            return cached
+        values = {k: v for k, v in cached.values.items() if k in keys}
+        return ControllerSeries(cached.t_ns, cached.phase, cached.controller, values)
+    whole = Reader(log, keys)
+    whole.feed(log.packed(TOPIC))
+    return whole.result()
+
+
+def reader(log: SessionLog) -> Reader:
+    """What :func:`~exo_hil.log.file.read_log` streams ``/controller`` through."""
+    return Reader(log)
+
+
+#: where the streamed series is kept in ``log.cache``
+_KEY = "controller series"
+
+
+class Reader:
+    """:func:`read`, batch by batch (a :class:`~exo_hil.log.file.TopicReader`)."""
+
+    def __init__(self, log: SessionLog, keys: set[str] | None = None) -> None:
+        self.log, self.keys = log, keys
+        self.times: list[NDArray[np.int64]] = []
+        self.phase: list[str] = []
+        self.controller: list[str] = []
+        #: per batch with a message: its entries (those every message of it has once)
+        self.values: list[dict[str, NDArray[np.float64]]] = []
+
+    def feed(self, messages: Packed) -> None:
+        """Decode one batch of ``/controller`` messages."""
+        log = self.log
+        cls = message_class(SCHEMA_NAME, schema_data())
+        grouping = skeleton.group(messages, lambda data: _Skeleton.of(data, cls))
+        alone = skeleton.parse_alone(grouping, messages, cls, _texts_and_entries)
+        which = grouping.which
+        bad = int((which == skeleton.DAMAGED).sum())
+        if bad:
+            log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
+        kept = np.flatnonzero(which != skeleton.DAMAGED)
+        if not len(kept):
+            return
+        where = which[kept]
+        sks = grouping.skeletons
+        for row, s in zip(kept.tolist(), where.tolist(), strict=True):
+            phase, law = (sks[s].phase, sks[s].law) if s >= 0 else alone[row][:2]
+            self.phase.append(phase)
+            self.controller.append(law)
+        self.values.append(_columns(kept, where, sks, grouping.matrices, alone, self.keys))
+        self.times.append(messages.t_ns[kept].astype(np.int64))
+
+    def result(self) -> ControllerSeries:
+        """The series of every batch fed: an entry is a column if every batch has it,
+        with the same number of values (the rule of :func:`_columns`, over the log)."""
+        times = np.concatenate(self.times) if self.times else np.zeros(0, dtype=np.int64)
+        values: dict[str, NDArray[np.float64]] = {}
+        if self.values:
+            first, *rest = self.values
+            for name, col in first.items():
+                parts = [col] + [v.get(name) for v in rest]
+                if all(p is not None and p.shape[1] == col.shape[1] for p in parts):
+                    values[name] = np.concatenate(parts) if rest else col  # type: ignore[arg-type]
+        return ControllerSeries(times, self.phase, self.controller, values)
+
+    def finish(self) -> None:
+        """Keep the series for :func:`read`."""
+        self.log.cache[_KEY] = self.result()
+        self.values = []
 
 
 def _texts_and_entries(m: Any) -> tuple[str, str, dict[str, list[list[float]]]]:

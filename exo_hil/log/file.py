@@ -17,8 +17,9 @@ The reader walks the records itself (the ``mcap`` package's readers raise on a
 truncated file without yielding a message) and unpacks the message records of each
 chunk with ``struct``; the few other records it needs (schemas, channels, metadata,
 attachments) it reads with the ``mcap`` package's own record classes. Messages stay
-the bytes they were written as: the channel modules of :mod:`exo_hil.log` decode
-them, each its own topic.
+the bytes they were written as, packed per topic (:class:`~exo_hil.log.messages.
+Messages`: no Python object per message): the channel modules of :mod:`exo_hil.log`
+decode them, each its own topic.
 
 A log carries its format version in its ``exo_hil.log`` metadata record (written
 before any message); a log of another version (or a version 1 log, which has none)
@@ -31,16 +32,16 @@ import io
 import os
 import struct
 import zlib
-from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Metadata, Schema, Statistics
 
 from exo_hil.errors import UnreadableLogError
+from exo_hil.log.messages import Messages, Packed, as_messages
 
 #: the format version of the logs this exo-hil writes and reads
 FORMAT_VERSION = "2"
@@ -93,9 +94,12 @@ class SessionLog:
     undecodable: dict[str, int] = field(default_factory=dict)
     #: what readers derived from the messages, to share (e.g. the decoded frames)
     cache: dict[str, Any] = field(default_factory=dict, repr=False)
-    _raw: dict[str, list[tuple[int, bytes]]] = field(
-        default_factory=lambda: defaultdict(list), repr=False
-    )
+    _raw: dict[str, Sequence[tuple[int, bytes]]] = field(default_factory=dict, repr=False)
+    #: topics decoded batch by batch as the log was read (:func:`read_log`'s
+    #: ``readers``): their messages are not kept; per topic, how many there were
+    _streamed: dict[str, int] = field(default_factory=dict, repr=False)
+    #: the first message of each streamed topic
+    _first: dict[str, tuple[int, bytes]] = field(default_factory=dict, repr=False)
 
     @property
     def corruption(self) -> str:
@@ -118,11 +122,38 @@ class SessionLog:
     @property
     def topics(self) -> list[str]:
         """The topics that have messages."""
-        return [t for t, msgs in self._raw.items() if msgs]
+        return [t for t, msgs in self._raw.items() if msgs or self._streamed.get(t)]
 
-    def raw(self, topic: str) -> list[tuple[int, bytes]]:
-        """``(log_time_ns, serialised message)`` pairs of ``topic``, in log order."""
-        return self._raw.get(topic, [])
+    def streamed(self, topic: str) -> bool:
+        """Whether ``topic`` was decoded as the log was read, its messages not kept."""
+        return topic in self._streamed
+
+    def count(self, topic: str) -> int:
+        """The messages of ``topic``."""
+        return self._streamed.get(topic, 0) + len(self._raw.get(topic, ()))
+
+    def first(self, topic: str) -> tuple[int, bytes] | None:
+        """``(log_time_ns, serialised message)`` of the first message of ``topic``
+        (None: it has none), also of a streamed topic."""
+        if topic in self._first:
+            return self._first[topic]
+        raw = self._raw.get(topic)
+        return raw[0] if raw else None
+
+    def raw(self, topic: str) -> Sequence[tuple[int, bytes]]:
+        """``(log_time_ns, serialised message)`` pairs of ``topic``, in log order
+        (``ValueError`` for a streamed topic: its readers have what it held)."""
+        if topic in self._streamed:
+            raise ValueError(
+                f"{topic}: its messages were decoded as the log was read and not kept"
+                " (read_log's readers)"
+            )
+        return self._raw.get(topic) or Messages()
+
+    def packed(self, topic: str) -> Packed:
+        """The messages of ``topic`` as arrays (:meth:`Messages.packed
+        <exo_hil.log.messages.Messages.packed>`): what the columnar readers read."""
+        return as_messages(self.raw(topic)).packed()
 
     def decoded(
         self, topic: str, cls: Any, *, count: bool = True, reverse: bool = False
@@ -163,8 +194,37 @@ class SessionLog:
         return meta.get("name", self.path.stem)
 
 
-def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> SessionLog:
-    """Read every complete record of an MCAP session log (only ``topics``, if given)."""
+class TopicReader(Protocol):
+    """Decodes the messages of one topic batch by batch as :func:`read_log` reads the
+    log, so that they are not all held (the readers of the channel modules)."""
+
+    def feed(self, messages: Packed) -> None:
+        """Decode the next messages of the topic (in log order; views of buffers that
+        are reused after the call: keep copies only)."""
+
+    def finish(self) -> None:
+        """The last batch was fed: keep the result where the channel's reader finds it
+        (``log.cache``)."""
+
+
+#: what a streamed topic's messages are decoded in: a batch's payload bytes at most
+#: (a chunk's worth more), so a long log costs its decoded columns, not its messages
+BATCH_BYTES = 32 << 20
+
+
+def read_log(
+    path: str | os.PathLike[str],
+    topics: Iterable[str] | None = None,
+    *,
+    readers: Mapping[str, Callable[[SessionLog], TopicReader]] | None = None,
+    batch_bytes: int = BATCH_BYTES,
+) -> SessionLog:
+    """Read every complete record of an MCAP session log (only ``topics``, if given).
+
+    ``readers``: per topic, what makes the :class:`TopicReader` of the log that its
+    messages are fed to, batch by batch, as the file is read; they are not kept
+    (:meth:`SessionLog.raw` refuses the topic; :meth:`SessionLog.first` has its first
+    message). A report reads its largest topics this way (``docs/log.md``, Memory)."""
     p = Path(path)
     try:
         f = open(p, "rb")  # noqa: SIM115 - closed below
@@ -173,7 +233,26 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
         raise UnreadableLogError(f"{p}: cannot open the session log: {reason}") from err
     out = SessionLog(path=p)
     wanted = None if topics is None else set(topics)
-    channels: dict[int, list[tuple[int, bytes]]] = {}
+    channels: dict[int, Messages] = {}
+    streams = {t: make(out) for t, make in (readers or {}).items()}
+    out._streamed = dict.fromkeys(streams, 0)
+
+    def feed(topic: str, reader: TopicReader) -> None:
+        messages = out._raw.get(topic)
+        if not isinstance(messages, Messages) or not messages:
+            return
+        if topic not in out._first:
+            out._first[topic] = messages[0]
+        out._streamed[topic] += len(messages)
+        reader.feed(messages.packed())
+        messages.clear()
+
+    def flush(*, last: bool = False) -> None:
+        for topic, reader in streams.items():
+            messages = out._raw.get(topic)
+            if isinstance(messages, Messages) and (last or messages.nbytes >= batch_bytes):
+                feed(topic, reader)
+
     finished = data_end = False
     stats: Statistics | None = None
     with f:
@@ -191,7 +270,10 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
             name, encoding = schemas.get(ch.schema_id, ("", ""))
             out.channels[ch.topic] = (name, encoding, ch.message_encoding)
             if wanted is None or ch.topic in wanted:
-                channels[ch.id] = out._raw[ch.topic]
+                sink = out._raw.get(ch.topic)
+                if not isinstance(sink, Messages):
+                    sink = out._raw[ch.topic] = Messages()
+                channels[ch.id] = sink
 
         def corrupt(what: str, err: Exception) -> None:
             if not out.corrupt:
@@ -222,6 +304,8 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
                 try:
                     if opcode == _OP_CHUNK:
                         _read_chunk(body, channels, on_channel)
+                        if streams:
+                            flush()
                     elif opcode == _OP_MESSAGE:
                         _read_messages(body, channels, on_channel, single=True)
                     elif opcode in (_OP_CHANNEL, _OP_SCHEMA):
@@ -275,13 +359,16 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
             out.truncation_reason = f"{type(err).__name__}: {err}"
         if skipping and not indexed:
             out.skipped_messages = None
+    flush(last=True)
+    for reader in streams.values():
+        reader.finish()
     if not finished and not out.truncated:
         out.truncated = True
         out.truncation_reason = "no footer (the writer did not finish)"
     if out.truncated and data_end:
         out.truncation_reason += " (in the summary, after the data section)"
     if stats is not None and wanted is None:  # the writer's count of messages is known
-        missing = stats.message_count - sum(len(msgs) for msgs in out._raw.values())
+        missing = stats.message_count - sum(out.count(topic) for topic in out._raw)
         if missing > 0:
             if not out.corrupt:
                 out.corrupt = True
@@ -367,7 +454,7 @@ def _records(f: IO[bytes], size: int) -> Iterable[tuple[int, int, bytes]]:
 
 def _read_chunk(
     body: bytes,
-    channels: dict[int, list[tuple[int, bytes]]],
+    channels: dict[int, Messages],
     on_channel: Callable[[bytes, int], None],
 ) -> None:
     _, _, size, crc = _CHUNK_HEAD.unpack_from(body, 0)
@@ -394,13 +481,13 @@ def _read_chunk(
         _read_messages(data, channels, on_channel, single=False)
     except Exception:  # keep none of a chunk that does not parse
         for sink, n in sinks:
-            del sink[n:]
+            sink.truncate(n)
         raise
 
 
 def _read_messages(
     data: bytes,
-    channels: dict[int, list[tuple[int, bytes]]],
+    channels: dict[int, Messages],
     on_channel: Callable[[bytes, int], None],
     *,
     single: bool,
@@ -412,9 +499,10 @@ def _read_messages(
         cid, _, log_time, _ = unpack_msg(data, 0)
         sink = channels.get(cid)
         if sink is not None:
-            sink.append((log_time, data[fields:]))
+            sink.append(log_time, data[fields:])
         return
     unpack_head = _RECORD.unpack_from
+    view = memoryview(data)  # a payload is copied once, into its topic's buffer
     pos, end = 0, len(data)
     while pos < end:
         opcode, length = unpack_head(data, pos)
@@ -423,7 +511,7 @@ def _read_messages(
             cid, _, log_time, _ = unpack_msg(data, pos)
             sink = channels.get(cid)
             if sink is not None:
-                sink.append((log_time, data[pos + fields : pos + length]))
+                sink.append(log_time, view[pos + fields : pos + length])
         elif opcode in (_OP_CHANNEL, _OP_SCHEMA):  # writers may put these inside chunks
             on_channel(data[pos : pos + length], opcode)
         pos += length

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
+from exo_hil.log.messages import Packed
 from exo_hil.log.schema import foxglove_schema, message_class
 
 STATES, TARGETS = "/joint_states", "/joint_targets"
@@ -126,51 +127,92 @@ def read(log: SessionLog, topic: str) -> JointSeries:
     Columnar (:mod:`exo_hil.log.skeleton`): the messages of one joint set differ
     only in their stamp's varints and their doubles, so each joint's values are
     slices of its layout's byte matrix; what no skeleton takes is parsed one message
-    at a time, as :func:`read_reference` does, which this agrees with bit for bit."""
-    raw = log.raw(topic)
-    cls = message_class(SCHEMA_NAME, schema_data())
-    messages = [d for _, d in raw]
-    grouping = skeleton.group(messages, lambda data: _States.of(data, cls))
-    alone = skeleton.parse_alone(grouping, messages, cls, _names_and_values)
-    which, sks = grouping.which, grouping.skeletons
-    decoded = np.flatnonzero(which != skeleton.DAMAGED)
-    names: list[str] = []
-    if len(decoded):
-        s0 = int(which[decoded[0]])
-        names = sks[s0].names if s0 >= 0 else alone[int(decoded[0])][0]
-    n = len(names)
-    size = np.full(len(raw), -1, dtype=np.int64)  # the joints of each message
-    took = which >= 0
-    size[took] = np.array([len(sk.names) for sk in sks], dtype=np.int64)[which[took]]
-    for i, (joint_names, _) in alone.items():
-        size[i] = len(joint_names)
-    bad = int((which == skeleton.DAMAGED).sum()) + int(
-        np.count_nonzero((size != n) & (which != skeleton.DAMAGED))
-    )
-    if bad:
-        log.undecodable[topic] = log.undecodable.get(topic, 0) + bad
-    kept = np.flatnonzero((size == n) & (which != skeleton.DAMAGED))
-    where = which[kept]
-    flat = np.empty((len(kept), n * 3), dtype=np.float64)
-    for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
-        if len(sk.names) != n:
-            continue
-        at = sk.at  # per value: its offset, -1 where the field is absent (0.0)
-        cols = np.ascontiguousarray(matrix[:, np.maximum(at, 0)[:, None] + np.arange(8)])
-        values = cols.view("<f8")[..., 0]
-        values[:, at < 0] = 0.0
-        flat[where == s] = values
-    for j in np.flatnonzero(where < 0).tolist():
-        flat[j] = alone[int(kept[j])][1]
-    times = np.fromiter((raw[i][0] for i in kept.tolist()), dtype=np.int64, count=len(kept))
-    shaped = flat.reshape(len(kept), n, 3)
-    return JointSeries(
-        t_ns=times,
-        names=names,
-        position=shaped[:, :, 0],
-        velocity=shaped[:, :, 1],
-        effort=shaped[:, :, 2],
-    )
+    at a time, as :func:`read_reference` does, which this agrees with bit for bit.
+    A log read with :func:`reader` for ``topic`` has the series already."""
+    cached = log.cache.get(_KEY + topic)
+    if isinstance(cached, JointSeries):
+        return cached
+    whole = Reader(log, topic)
+    whole.feed(log.packed(topic))
+    return whole.result()
+
+
+def reader(topic: str) -> Callable[[SessionLog], Reader]:
+    """What :func:`~exo_hil.log.file.read_log` streams ``topic`` through."""
+    return lambda log: Reader(log, topic)
+
+
+#: where a streamed topic's series is kept in ``log.cache``
+_KEY = "joint series "
+
+
+class Reader:
+    """:func:`read`, batch by batch (a :class:`~exo_hil.log.file.TopicReader`)."""
+
+    def __init__(self, log: SessionLog, topic: str) -> None:
+        self.log, self.topic = log, topic
+        self.names: list[str] | None = None  #: the first message's joints
+        self.times: list[NDArray[np.int64]] = []
+        self.rows: list[FloatArray] = []
+
+    def feed(self, messages: Packed) -> None:
+        """Decode one batch of the topic's messages."""
+        cls = message_class(SCHEMA_NAME, schema_data())
+        grouping = skeleton.group(messages, lambda data: _States.of(data, cls))
+        alone = skeleton.parse_alone(grouping, messages, cls, _names_and_values)
+        which, sks = grouping.which, grouping.skeletons
+        decoded = np.flatnonzero(which != skeleton.DAMAGED)
+        if self.names is None and len(decoded):
+            s0 = int(which[decoded[0]])
+            self.names = sks[s0].names if s0 >= 0 else alone[int(decoded[0])][0]
+        names = self.names or []
+        n = len(names)
+        size = np.full(len(messages), -1, dtype=np.int64)  # the joints of each message
+        took = which >= 0
+        size[took] = np.array([len(sk.names) for sk in sks], dtype=np.int64)[which[took]]
+        for i, (joint_names, _) in alone.items():
+            size[i] = len(joint_names)
+        bad = int((which == skeleton.DAMAGED).sum()) + int(
+            np.count_nonzero((size != n) & (which != skeleton.DAMAGED))
+        )
+        if bad:
+            self.log.undecodable[self.topic] = self.log.undecodable.get(self.topic, 0) + bad
+        kept = np.flatnonzero((size == n) & (which != skeleton.DAMAGED))
+        where = which[kept]
+        flat = np.empty((len(kept), n * 3), dtype=np.float64)
+        for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
+            if len(sk.names) != n:
+                continue
+            at = sk.at  # per value: its offset, -1 where the field is absent (0.0)
+            cols = np.ascontiguousarray(matrix[:, np.maximum(at, 0)[:, None] + np.arange(8)])
+            values = cols.view("<f8")[..., 0]
+            values[:, at < 0] = 0.0
+            flat[where == s] = values
+        for j in np.flatnonzero(where < 0).tolist():
+            flat[j] = alone[int(kept[j])][1]
+        if len(kept):
+            self.times.append(messages.t_ns[kept].astype(np.int64))
+            self.rows.append(flat)
+
+    def result(self) -> JointSeries:
+        """The series of every batch fed."""
+        names = self.names or []
+        n = len(names)
+        flat = np.concatenate(self.rows) if self.rows else np.empty((0, n * 3))
+        times = np.concatenate(self.times) if self.times else np.zeros(0, dtype=np.int64)
+        shaped = flat.reshape(len(times), n, 3)
+        return JointSeries(
+            t_ns=times,
+            names=names,
+            position=shaped[:, :, 0],
+            velocity=shaped[:, :, 1],
+            effort=shaped[:, :, 2],
+        )
+
+    def finish(self) -> None:
+        """Keep the series for :func:`read`."""
+        self.log.cache[_KEY + self.topic] = self.result()
+        self.times, self.rows = [], []
 
 
 def _names_and_values(m: Any) -> tuple[list[str], list[float]]:

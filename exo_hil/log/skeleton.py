@@ -17,7 +17,7 @@ is the reader's to parse one message at a time, as its reference reader does.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_hil.log import wire
+from exo_hil.log.messages import Packed
 
 #: skeletons tried per message length before the rest of that length is left to the
 #: reader's per-message path
@@ -76,24 +77,19 @@ class Grouping(Generic[S]):
     matrices: list[NDArray[np.uint8]]
 
 
-def group(messages: Sequence[bytes], skeleton_of: Callable[[bytes], S | None]) -> Grouping[S]:
+def group(messages: Packed, skeleton_of: Callable[[bytes], S | None]) -> Grouping[S]:
     """Group ``messages`` by skeleton; ``skeleton_of`` makes one from a message (None:
     it does not decode, or is not laid out as the channel's writer lays it out)."""
-    n = len(messages)
-    which = np.full(n, ALONE, dtype=np.int64)
+    which = np.full(len(messages), ALONE, dtype=np.int64)
     skeletons: list[S] = []
     matrices: list[NDArray[np.uint8]] = []
-    lengths = np.fromiter(map(len, messages), dtype=np.int64, count=n)
-    for length in np.unique(lengths).tolist():
-        rows = np.flatnonzero(lengths == length)
-        body = np.frombuffer(b"".join([messages[i] for i in rows.tolist()]), dtype=np.uint8)
-        matrix = body.reshape(len(rows), length)
+    for rows, matrix in messages.by_length.values():  # a view of the log's buffer
         left = np.ones(len(rows), dtype=bool)
         for _ in range(TRIES):
             if not left.any():
                 break
             first = int(np.argmax(left))
-            sk = skeleton_of(messages[int(rows[first])])
+            sk = skeleton_of(matrix[first].tobytes())
             if sk is None:
                 left[first] = False  # the reader's, one message at a time
                 continue
@@ -109,7 +105,7 @@ T = TypeVar("T")
 
 
 def parse_alone(
-    grouping: Grouping[Any], messages: Sequence[bytes], message: Any, take: Callable[[Any], T]
+    grouping: Grouping[Any], messages: Packed, message: Any, take: Callable[[Any], T]
 ) -> dict[int, T]:
     """Parse with protobuf (the class ``message``) every message no skeleton took,
     keeping ``take`` of each by its index; one that does not decode is marked
@@ -118,7 +114,7 @@ def parse_alone(
     out: dict[int, T] = {}
     for i in np.flatnonzero(which == ALONE).tolist():
         try:
-            decoded = message.FromString(messages[i])
+            decoded = message.FromString(messages.payload(i))
         except Exception:  # the runtime's DecodeError: a damaged message
             which[i] = DAMAGED
             continue

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -96,36 +97,44 @@ class TimingSeries:
 def read(log: SessionLog) -> TimingSeries:
     """Every ``/timing`` message (damaged ones counted in ``log.undecodable``)."""
     cls = message_class(SCHEMA_NAME, schema_data())
-    rows = [
-        (
-            t_ns,
-            m.cycle,
-            m.phase,
-            m.cycle_time_s,
-            m.jitter_s,
-            m.overruns,
-            m.read_s,
-            m.control_s,
-            m.slot_s,
-            m.log_s,
-            m.cpu_s,
-        )
-        for t_ns, m in log.decoded(TOPIC, cls)
-    ]
-    cols = list(zip(*rows, strict=True)) if rows else [()] * 11
+    blocks: list[list[NDArray[Any]]] = []
+    phase: list[str] = []
+    rows: list[tuple[int, ...]] = []
+
+    def close_block() -> None:  # a block's rows as arrays: no tuple per message held
+        cols = list(zip(*rows, strict=True))
+        blocks.append([np.array(c, dtype=d) for c, d in zip(cols, _DTYPES, strict=True)])
+        rows.clear()
+
+    for t_ns, m in log.decoded(TOPIC, cls):
+        phase.append(m.phase)
+        row = (t_ns, m.cycle, m.cycle_time_s, m.jitter_s, m.overruns, m.read_s, m.control_s)
+        rows.append((*row, m.slot_s, m.log_s, m.cpu_s))
+        if len(rows) == _BLOCK:
+            close_block()
+    if rows:
+        close_block()
+    if not blocks:
+        blocks.append([np.zeros(0, dtype=d) for d in _DTYPES])
+    c = [np.concatenate(parts) for parts in zip(*blocks, strict=True)]
     return TimingSeries(
-        t_ns=np.array(cols[0], dtype=np.int64),
-        cycle=np.array(cols[1], dtype=np.int64),
-        phase=list(cols[2]),
-        cycle_time_s=np.array(cols[3], dtype=float),
-        jitter_s=np.array(cols[4], dtype=float),
-        overruns=np.array(cols[5], dtype=np.int64),
-        read_s=np.array(cols[6], dtype=float),
-        control_s=np.array(cols[7], dtype=float),
-        slot_s=np.array(cols[8], dtype=float),
-        log_s=np.array(cols[9], dtype=float),
-        cpu_s=np.array(cols[10], dtype=float),
+        t_ns=c[0],
+        cycle=c[1],
+        phase=phase,
+        cycle_time_s=c[2],
+        jitter_s=c[3],
+        overruns=c[4],
+        read_s=c[5],
+        control_s=c[6],
+        slot_s=c[7],
+        log_s=c[8],
+        cpu_s=c[9],
     )
+
+
+#: messages decoded to a block of arrays at a time
+_BLOCK = 1 << 14
+_DTYPES = (np.int64, np.int64, float, float, np.int64, float, float, float, float, float)
 
 
 def processor_share(

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import contextlib
 import gc
-from collections.abc import Iterator
+import os
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,11 +28,13 @@ from exo_hil.config.limits import config_limits
 from exo_hil.config.loader import parse_toml
 from exo_hil.config.schema import Config
 from exo_hil.errors import DbcError, ExoHilError, UnreadableLogError
+from exo_hil.log import can as can_channel
 from exo_hil.log import controller as controller_channel
 from exo_hil.log import drives as drives_channel
 from exo_hil.log import events as events_channel
+from exo_hil.log import joints as joints_channel
 from exo_hil.log import timing as timing_channel
-from exo_hil.log.file import SessionLog
+from exo_hil.log.file import SessionLog, TopicReader, read_log
 from exo_hil.metrics import Chatter, chatter, rms_error
 from exo_hil.profiles import status_lsb
 from exo_hil.report.frames import frame_audit
@@ -334,6 +337,25 @@ def _motion_audit(cfg: Config, codec: Codec, frames: Any, i: int) -> dict[str, A
     return out
 
 
+#: the topics :func:`analyze` reads in columns, and their readers: a log read for an
+#: analysis (:func:`read_for_analysis`) decodes them as it is read and keeps the
+#: columns only, not the messages (a long log's report costs ≈ its columns)
+ANALYSIS_READERS: dict[str, Callable[[SessionLog], TopicReader]] = {
+    can_channel.TOPIC: can_channel.reader,
+    controller_channel.TOPIC: controller_channel.reader,
+    joints_channel.STATES: joints_channel.reader(joints_channel.STATES),
+    joints_channel.TARGETS: joints_channel.reader(joints_channel.TARGETS),
+}
+
+
+def read_for_analysis(path: str | os.PathLike[str]) -> SessionLog:
+    """The session log at ``path``, read for :func:`analyze` (and the other readers of
+    its topics' columns: :func:`~exo_hil.report.frames.frame_audit`,
+    :func:`~exo_hil.report.series.read_series`): its largest topics are decoded as
+    the file is read, and their messages not kept (``docs/log.md``, Memory)."""
+    return read_log(path, readers=ANALYSIS_READERS)
+
+
 def analyze(log: SessionLog, *, keep_series: bool = True, timing: bool = True) -> Analysis:
     """Analyse one session log; ``timing``: its ``/timing`` too (:attr:`Analysis.timing`;
     reading it costs ≈ 4 µs a cycle)."""
@@ -388,8 +410,8 @@ def analyze(log: SessionLog, *, keep_series: bool = True, timing: bool = True) -
     else:
         rms_v = rms_q = [float("nan")] * n
     last = drives_channel.last(log)
-    first_raw = log.raw(controller_channel.TOPIC)[:1]
-    first = controller_channel.record(*first_raw[0]) if first_raw else None
+    first_raw = log.first(controller_channel.TOPIC)
+    first = controller_channel.record(*first_raw) if first_raw else None
     at_limit, flips = [], []
     for i, joint in enumerate(audit):
         u_i = np.asarray(frames.commanded[i], dtype=np.float64)
@@ -397,7 +419,8 @@ def analyze(log: SessionLog, *, keep_series: bool = True, timing: bool = True) -
         at_limit.append(ch.at_rate_limit[0])
         flips.append(ch.sign_flips[0])
     events = events_channel.read(log)
-    starts = [e.t_ns for e in events[:1]] + [t for t, _ in log.raw("/can")[:1]]
+    first_frames = log.first(can_channel.TOPIC)
+    starts = [e.t_ns for e in events[:1]] + ([first_frames[0]] if first_frames else [])
     t0 = min(starts) if starts else 0
     bus = log.metadata.get("exo_hil.config", {})
     simulated = bus.get("drives_simulated")

@@ -43,19 +43,25 @@ def read_series(log: SessionLog, n: int) -> Series:
     m = min(len(states.t_ns), len(targets.t_ns), len(ctrl.t_ns))
     if states.position.shape[1:] != (n,) or targets.position.shape[1:] != (n,):
         m = 0
-    run = np.array([i for i in range(m) if ctrl.phase[i] == "run"], dtype=np.intp)
-    t = (ctrl.t_ns[run] - ctrl.t_ns[run[0]]) * 1e-9 if len(run) else np.zeros(0)
+    rows_run = np.array([i for i in range(m) if ctrl.phase[i] == "run"], dtype=np.intp)
+    # the run phase is one stretch of cycles: its rows are views, not copies
+    contiguous = len(rows_run) and rows_run[-1] - rows_run[0] + 1 == len(rows_run)
+    run: NDArray[np.intp] | slice = (
+        slice(int(rows_run[0]), int(rows_run[-1]) + 1) if contiguous else rows_run
+    )
+    t = (ctrl.t_ns[run] - ctrl.t_ns[rows_run[0]]) * 1e-9 if len(rows_run) else np.zeros(0)
     psi: dict[str, FloatArray] = {}
     for key, values in ctrl.values.items():
-        if not key.startswith("psi") or not len(run):
+        if not key.startswith("psi") or not len(rows_run):
             continue
         if values.shape[1] == n * n:
-            psi[key] = values[run].reshape(len(run), n, n)[:, np.arange(n), np.arange(n)]
+            square = values[run].reshape(len(rows_run), n, n)
+            psi[key] = square[:, np.arange(n), np.arange(n)]
         elif values.shape[1] == n:
             psi[key] = values[run]
 
     def rows(arr: FloatArray) -> FloatArray:
-        return arr[run] if len(run) else np.zeros((0, n))
+        return arr[run] if len(rows_run) else np.zeros((0, n))
 
     return Series(
         t_s=np.asarray(t, dtype=float),

@@ -20,8 +20,7 @@ from typing import Any
 from exo_hil.config import load_config
 from exo_hil.config.schema import Config
 from exo_hil.errors import SessionInterrupted
-from exo_hil.report.analysis import Analysis, analyze, gc_paused
-from exo_hil.report.logfile import read_log
+from exo_hil.report.analysis import Analysis, analyze, gc_paused, read_for_analysis
 from exo_hil.reproduce.metrics import SetpointAudit, setpoint_audit
 from exo_hil.reproduce.plan import RunSpec
 from exo_hil.runtime.session import SessionResult
@@ -101,7 +100,7 @@ def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
         stored = {"spec": _spec_json(spec), "result": dataclasses.asdict(result)}
         result_path.write_text(json.dumps(stored, indent=1), encoding="utf-8")
     with gc_paused():
-        session_log = read_log(path)
+        session_log = read_for_analysis(path)
         analysis = analyze(session_log, timing=False)  # the paper's results only
         setpoints = setpoint_audit(session_log)
     outcome = RunOutcome(spec, cfg, result, analysis, setpoints, time.perf_counter() - start, path)

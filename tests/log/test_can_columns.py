@@ -17,6 +17,7 @@ from exo_hil.log import can as can_channel
 from exo_hil.log import wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import message_class
+from tests.log.streaming import BATCHES, streamed
 
 DAMAGED = b"\x0a\x7f\x01"
 
@@ -83,6 +84,16 @@ def _agree(messages: list[bytes]) -> None:
     assert len(can_channel.read(cols_log)) == len(ref)
     can_channel.columns(ref_log)
     assert cols_log.undecodable == ref_log.undecodable
+    for batch in BATCHES:  # as read_log streams it: the same, batch by batch
+        log = streamed(messages, can_channel.reader, batch)
+        got = can_channel.columns(log)
+        assert got.count == cols.count, batch
+        for name in ("t_ns", "ident", "extended", "fd", "brs", "error", "rx", "foreign", "length"):
+            assert np.array_equal(getattr(got, name), getattr(cols, name)), (name, batch)
+        # padded to the longest payload of the log, not of a batch
+        assert got.payload.shape == cols.payload.shape, batch
+        assert np.array_equal(got.payload, cols.payload), batch
+        assert log.undecodable == ref_log.undecodable, batch
 
 
 @settings(max_examples=150, deadline=None)

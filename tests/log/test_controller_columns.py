@@ -20,6 +20,7 @@ from exo_hil.log import controller as controller_channel
 from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import message_class
+from tests.log.streaming import BATCHES, streamed
 
 DAMAGED = b"\x0a\x7f\x01"
 doubles = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -64,6 +65,16 @@ def _same_series(log_a: SessionLog, log_b: SessionLog, keys: set[str] | None) ->
     for k, col in ref.values.items():
         assert fast.values[k].shape == col.shape and fast.values[k].tobytes() == col.tobytes()
     assert log_a.undecodable == log_b.undecodable
+    messages = [data for _, data in log_b.raw(controller_channel.TOPIC)]
+    for batch in BATCHES:  # as read_log streams it: the same, batch by batch
+        log_c = streamed(messages, controller_channel.reader, batch)
+        got = controller_channel.read(log_c, keys)
+        assert np.array_equal(got.t_ns, ref.t_ns // 1000)  # the times here: 0, 1, ...
+        assert got.phase == ref.phase and got.controller == ref.controller
+        assert got.values.keys() == ref.values.keys(), batch
+        for k, col in ref.values.items():
+            assert got.values[k].tobytes() == col.tobytes() and got.values[k].shape == col.shape
+        assert log_c.undecodable == log_b.undecodable
 
 
 def _log(messages: list[bytes]) -> SessionLog:

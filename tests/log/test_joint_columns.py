@@ -17,6 +17,7 @@ from exo_hil.log import joints as joints_channel
 from exo_hil.log import wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import message_class
+from tests.log.streaming import BATCHES, streamed
 
 DAMAGED = b"\x0a\x7f\x01"
 doubles = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -53,6 +54,14 @@ def _agree(messages: list[bytes]) -> None:
         a, b = getattr(fast, kind), getattr(ref, kind)
         assert a.shape == b.shape and a.tobytes() == b.tobytes(), kind
     assert fast_log.undecodable == ref_log.undecodable
+    for batch in BATCHES:  # as read_log streams it: the same, batch by batch
+        log = streamed(messages, joints_channel.reader(TOPIC), batch)
+        got = joints_channel.read(log, TOPIC)
+        assert np.array_equal(got.t_ns, ref.t_ns) and got.names == ref.names, batch
+        for kind in ("position", "velocity", "effort"):
+            a, b = getattr(got, kind), getattr(ref, kind)
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), (kind, batch)
+        assert log.undecodable == ref_log.undecodable, batch
 
 
 @settings(max_examples=150, deadline=None)

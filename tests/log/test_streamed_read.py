@@ -1,0 +1,152 @@
+"""A log read for its analysis (``read_for_analysis``: the largest topics decoded as
+the file is read, their messages not kept) gives the analysis of a log read whole,
+bit for bit: complete, cut short and corrupt; and the packed store of a topic's
+messages is the list of ``(time, payload)`` pairs it replaces."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from exo_hil.log import can as can_channel
+from exo_hil.log import controller as controller_channel
+from exo_hil.log import joints as joints_channel
+from exo_hil.log.file import SessionLog, read_log
+from exo_hil.log.messages import Messages
+from exo_hil.report.analysis import ANALYSIS_READERS, Analysis, analyze, read_for_analysis
+from exo_hil.runtime.session import SessionResult
+
+pairs = st.lists(st.tuples(st.integers(0, 2**64 - 1), st.binary(max_size=12)), max_size=40)
+
+
+@settings(max_examples=200, deadline=None)
+@given(messages=pairs, cut=st.integers(0, 45))
+def test_packed_messages_are_the_pairs(messages: list[tuple[int, bytes]], cut: int) -> None:
+    store = Messages(messages)
+    assert len(store) == len(messages) and list(store) == messages
+    assert list(reversed(store)) == messages[::-1]
+    assert store[1:-1:2] == messages[1:-1:2] and store == messages
+    for i in (0, -1, len(messages) // 2):
+        if messages:
+            assert store[i] == messages[i]
+    with pytest.raises(IndexError):
+        store[len(messages)]
+    packed = store.packed()
+    assert packed.t_ns.tolist() == [t for t, _ in messages]
+    for i, (_, data) in enumerate(messages):
+        assert packed.payload(i) == data
+    for length, (rows, matrix) in packed.by_length.items():
+        assert [messages[r][1] for r in rows.tolist()] == [bytes(row) for row in matrix]
+        assert all(len(messages[r][1]) == length for r in rows.tolist())
+    kept = Messages(messages)
+    kept.truncate(cut)  # a chunk that did not parse to its end
+    assert list(kept) == messages[:cut] and kept.nbytes == sum(len(d) for _, d in messages[:cut])
+    kept.append(7, b"after")
+    assert list(kept) == [*messages[:cut], (7, b"after")]
+    kept.clear()
+    assert list(kept) == [] and kept.nbytes == 0
+
+
+def _facts(a: Analysis) -> dict[str, Any]:
+    """What an analysis found, floats as their bits."""
+
+    def bits(x: Any) -> Any:
+        if isinstance(x, float):
+            return x.hex()
+        if isinstance(x, list | tuple):
+            return [bits(v) for v in x]
+        if isinstance(x, np.ndarray):
+            return (x.dtype.str, x.shape, x.tobytes())
+        if isinstance(x, dict):
+            return {k: bits(v) for k, v in x.items()}
+        return x
+
+    facts = {k: bits(v) for k, v in vars(a).items() if k not in ("series", "timing_series")}
+    facts["audit"] = [bits(vars(j)) for j in a.audit]
+    if a.series is not None:
+        facts["series"] = bits(vars(a.series))
+    if a.timing_series is not None:
+        facts["timing_series"] = bits(vars(a.timing_series))
+    facts["timing"] = bits(vars(a.timing)) if a.timing is not None else None
+    return facts
+
+
+def _chunks(data: bytes) -> list[tuple[int, int]]:
+    """(offset, length) of each chunk record."""
+    out, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        if opcode == 0x06:
+            out.append((pos, length))
+        pos += 9 + length
+    return out
+
+
+@pytest.fixture(scope="module")
+def logs(
+    default_log: tuple[Path, SessionResult], tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Path]:
+    """The default session's log, and copies of it cut short and with a damaged chunk."""
+    path = default_log[0]
+    data = path.read_bytes()
+    out = tmp_path_factory.mktemp("streamed")
+    cut = out / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    chunks = _chunks(data)
+    assert len(chunks) >= 5, "the test wants a log of several chunks"
+    bad = bytearray(data)
+    start, length = chunks[len(chunks) // 2]
+    bad[start + 9 + length // 2] ^= 0xFF  # inside the chunk's compressed records
+    corrupt = out / "corrupt.mcap"
+    corrupt.write_bytes(bytes(bad))
+    return {"complete": path, "cut": cut, "corrupt": corrupt}
+
+
+@pytest.mark.parametrize("which", ["complete", "cut", "corrupt"])
+@pytest.mark.parametrize("batch_bytes", [1, 1 << 14, 32 << 20])
+def test_a_streamed_log_gives_the_analysis_of_a_kept_one(
+    logs: dict[str, Path], which: str, batch_bytes: int
+) -> None:
+    path = logs[which]
+    kept = read_log(path)
+    streamed = read_log(path, readers=ANALYSIS_READERS, batch_bytes=batch_bytes)
+    assert (kept.truncated, kept.corrupt) == (streamed.truncated, streamed.corrupt)
+    assert kept.truncated == (which == "cut") and kept.corrupt == (which == "corrupt")
+    assert kept.skipped_messages == streamed.skipped_messages
+    assert kept.corruption == streamed.corruption
+    assert kept.topics == streamed.topics
+    for topic in kept.topics:
+        assert streamed.count(topic) == len(kept.raw(topic)), topic
+        assert streamed.first(topic) == kept.first(topic) == kept.raw(topic)[0], topic
+    assert _facts(analyze(streamed)) == _facts(analyze(kept))
+    assert streamed.undecodable == kept.undecodable
+
+
+def test_the_report_reads_its_largest_topics_as_it_goes(logs: dict[str, Path]) -> None:
+    log = read_for_analysis(logs["complete"])
+    for topic in (
+        can_channel.TOPIC,
+        controller_channel.TOPIC,
+        joints_channel.STATES,
+        joints_channel.TARGETS,
+    ):
+        assert log.streamed(topic) and log.count(topic) > 0
+        with pytest.raises(ValueError, match=f"{topic}: its messages were decoded as the log"):
+            log.raw(topic)
+    # the other topics are kept; the frames' tuples come from the columns
+    assert not log.streamed("/timing") and len(log.raw("/timing")) == log.count("/timing")
+    kept = read_log(logs["complete"])
+    assert can_channel.read(log) == can_channel.read(kept)
+
+
+def test_a_streamed_topic_of_a_log_without_it_is_empty(tmp_path: Path) -> None:
+    log = SessionLog(path=tmp_path / "x.mcap")
+    assert log.first("/can") is None and log.count("/can") == 0
+    assert can_channel.columns(log).count == 0
+    assert controller_channel.read(log).t_ns.shape == (0,)
