@@ -45,6 +45,7 @@ SLOW_MODULES = (
     "can/test_can_vbus.py",
     "control/test_envelope_closed_loop.py",
     "firmware/test_process.py",
+    "log/test_bench_report_memory.py",
     "log/test_live.py",
     "log/test_truncation.py",
     "profiles/test_cia402_conformance.py",
