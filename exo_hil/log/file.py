@@ -68,6 +68,10 @@ class _Truncated(Exception):
     """The file ends inside a record."""
 
 
+class _ReaderFailed(Exception):
+    """A :class:`TopicReader` raised (its error is the cause): not the file's fault."""
+
+
 class _Corrupt(Exception):
     """A record that is complete but does not parse or fails its check."""
 
@@ -244,7 +248,10 @@ def read_log(
         if topic not in out._first:
             out._first[topic] = messages[0]
         out._streamed[topic] += len(messages)
-        reader.feed(messages.packed())
+        try:
+            reader.feed(messages.packed())
+        except Exception as err:  # the reader's failure, not the file's: not corruption
+            raise _ReaderFailed from err
         messages.clear()
 
     def flush(*, last: bool = False) -> None:
@@ -334,7 +341,7 @@ def read_log(
                             )
                         f.seek(offset + _RECORD.size + len(body))
                         raise _Corrupt("a footer record that is not at the end of the file")
-                except _Truncated:
+                except (_Truncated, _ReaderFailed):
                     raise
                 except Exception as err:  # a bad CRC or size, a decompressor error, ...
                     if opcode == _OP_CHUNK:
@@ -354,12 +361,17 @@ def read_log(
             else:
                 out.truncated = True
                 out.truncation_reason = str(err)
+        except _ReaderFailed as err:
+            raise err.__cause__ from None  # type: ignore[misc]
         except Exception as err:  # a read error
             out.truncated = True
             out.truncation_reason = f"{type(err).__name__}: {err}"
         if skipping and not indexed:
             out.skipped_messages = None
-    flush(last=True)
+    try:
+        flush(last=True)
+    except _ReaderFailed as err:
+        raise err.__cause__ from None  # type: ignore[misc]
     for reader in streams.values():
         reader.finish()
     if not finished and not out.truncated:

@@ -150,3 +150,24 @@ def test_a_streamed_topic_of_a_log_without_it_is_empty(tmp_path: Path) -> None:
     assert log.first("/can") is None and log.count("/can") == 0
     assert can_channel.columns(log).count == 0
     assert controller_channel.read(log).t_ns.shape == (0,)
+
+
+def test_a_failing_reader_is_not_taken_for_a_corrupt_file(logs: dict[str, Path]) -> None:
+    """A reader's own error propagates as it is: the file is not called corrupt or
+    truncated for it, and no chunk is counted skipped."""
+
+    class Broken:  # fails once: a retry must not hide it
+        def __init__(self, log: SessionLog) -> None:
+            self.failed = False
+
+        def feed(self, messages: Any) -> None:
+            if not self.failed:
+                self.failed = True
+                raise RuntimeError("the reader broke")
+
+        def finish(self) -> None:
+            pass
+
+    for batch_bytes in (1, 32 << 20):  # while the file is read, and at its end
+        with pytest.raises(RuntimeError, match="the reader broke"):
+            read_log(logs["complete"], readers={"/timing": Broken}, batch_bytes=batch_bytes)
