@@ -7,29 +7,45 @@ so a failed export leaves no partial file and never touches the log.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import can
 import click
+import numpy as np
 
 from exo_hil.cli.options import HELP
 from exo_hil.errors import UsageError
+from exo_hil.log import can as can_channel
+from exo_hil.log import controller, drives, joints, timing
+from exo_hil.log.file import SessionLog, Skipped, TopicReader, read_log
 from exo_hil.output import check_outputs, written_whole
-from exo_hil.report.frames import can_fields, valid_frames
-from exo_hil.report.logfile import read_log
+from exo_hil.report.frames import valid_frame_blocks, valid_mask
+
+#: the ``/can`` frames are read into columns as the file is read; the other large
+#: topics are counted only (an export of a long log holds its frames' columns, not
+#: every message of the log)
+READERS: dict[str, Callable[[SessionLog], TopicReader]] = {
+    can_channel.TOPIC: can_channel.reader,
+    **dict.fromkeys(
+        (controller.TOPIC, joints.STATES, joints.TARGETS, drives.TOPIC, timing.TOPIC), Skipped
+    ),
+}
 
 
-def _write(path: Path, option: str, frames: list[can.Message], channel: str) -> None:
-    """Write ``frames`` to ``path`` with python-can's writer for ``option``."""
+def _write(path: Path, option: str, frames: can_channel.CanColumns, channel: str) -> None:
+    """Write the CAN frames of ``frames`` to ``path`` with python-can's writer for
+    ``option``, a block of python-can messages at a time."""
     writer = (
         can.CanutilsLogWriter(path, channel=channel)
         if option == "--candump"
         else can.CSVWriter(path)
     )
     try:
-        for msg in frames:
-            msg.channel = channel
-            writer.on_message_received(msg)
+        for block in valid_frame_blocks(frames):
+            for msg in block:
+                msg.channel = channel
+                writer.on_message_received(msg)
     finally:
         writer.stop()
 
@@ -78,27 +94,28 @@ def command(log: Path, candump: Path | None, csv: Path | None, channel: str) -> 
     if not targets:
         raise UsageError("export needs --candump OUT.log or --csv OUT.csv")
     check_outputs(targets, others={"the input log": log})
-    session = read_log(log)  # UnreadableLogError (exit 2): not a session log
-    frames, skipped = valid_frames(session)
-    if not frames:
-        records = len(can_fields(session))
+    # UnreadableLogError (exit 2): not a session log
+    session = read_log(log, readers=READERS)
+    frames = can_channel.columns(session)
+    valid = int(np.count_nonzero(valid_mask(frames)))
+    skipped = frames.count - valid + session.undecodable.get(can_channel.TOPIC, 0)
+    if not valid:
         found = (
-            f"none of its {records} /can frames is a valid CAN frame"
-            if records
+            f"none of its {frames.count} /can frames is a valid CAN frame"
+            if frames.count
             else "no CAN frames"
         )
         raise UsageError(f"{log}: {found} (expected an exo-hil session log with a /can channel)")
-    messages = [msg for _, msg in frames]
     with written_whole(targets) as paths:  # both complete, or neither written
         for (option, target), path in zip(targets, paths, strict=True):
             try:
-                _write(path, option, messages, channel)
+                _write(path, option, frames, channel)
             except OSError as err:  # named by its target, not by the temporary file
                 raise UsageError(
                     f"{option} {target}: cannot write the file: {err.strerror or err}"
                 ) from err
     for _, target in targets:
-        click.echo(f"{len(messages)} frames -> {target}")
+        click.echo(f"{valid} frames -> {target}")
     if skipped:
         click.echo(
             f"note: {log}: {skipped} /can record(s) that are not valid CAN frames skipped",

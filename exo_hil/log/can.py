@@ -145,15 +145,16 @@ def read(log: SessionLog) -> list[CanFields]:
     if cached is not None:
         return cached  # type: ignore[no-any-return]
     if log.streamed(TOPIC):  # read with reader(): from the columns
-        out = _from_columns(columns(log))
+        out = fields_of(columns(log))
     else:
         out = [_fields(f) for f in _frames(log, count=_first_count(log))]
     log.cache["can_fields"] = out
     return out
 
 
-def _from_columns(cols: CanColumns, rows: NDArray[np.intp] | None = None) -> list[CanFields]:
-    """:data:`CanFields` of the frames of ``cols`` (those of ``rows``, if given)."""
+def fields_of(cols: CanColumns, rows: NDArray[np.intp] | None = None) -> list[CanFields]:
+    """:data:`CanFields` of the frames of ``cols`` (those of ``rows``, if given), as
+    :func:`read` gives them."""
     if rows is None:
         rows = np.arange(cols.count)
     fields = zip(
@@ -390,7 +391,7 @@ def foreign(log: SessionLog) -> list[CanFields]:
     """The frames of ``/can`` that another sender put on the bus (sender ``FOREIGN``)."""
     if log.streamed(TOPIC):  # read with reader(): from the columns
         cols = columns(log)
-        return _from_columns(cols, np.flatnonzero(cols.foreign))
+        return fields_of(cols, np.flatnonzero(cols.foreign))
     # a damaged message is :func:`read`'s to count
     return [_fields(f) for f in _frames(log, count=False) if f.sender == 1]
 

@@ -211,6 +211,20 @@ class TopicReader(Protocol):
         (``log.cache``)."""
 
 
+class Skipped:
+    """The :class:`TopicReader` of a topic a reader of the log does not need: its
+    messages are counted (:meth:`SessionLog.count`), and neither kept nor decoded."""
+
+    def __init__(self, log: SessionLog) -> None:
+        del log
+
+    def feed(self, messages: Packed) -> None:
+        """Nothing to decode."""
+
+    def finish(self) -> None:
+        """Nothing to keep."""
+
+
 #: what a streamed topic's messages are decoded in: a batch's payload bytes at most
 #: (a chunk's worth more), so a long log costs its decoded columns, not its messages
 BATCH_BYTES = 32 << 20

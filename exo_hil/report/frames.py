@@ -13,6 +13,7 @@ Two ways through the same checks:
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,6 +50,28 @@ def frame_problem(fields: CanFields) -> str | None:
     if not fd and n > 8:
         return f"a classic CAN payload of {n} bytes (expected at most 8)"
     return None
+
+
+def valid_mask(frames: can_channel.CanColumns) -> NDArray[np.bool_]:
+    """Per frame of ``frames``: it is a CAN frame (:func:`frame_problem` finds nothing),
+    in one pass over the columns."""
+    ids, lengths = frames.ident, frames.length
+    return (
+        (ids >= 0)
+        & (ids < np.where(frames.extended, 1 << 29, 1 << 11))
+        & np.where(frames.fd, np.isin(lengths, sorted(FD_PAYLOAD_SIZES)), lengths <= 8)
+    )
+
+
+def valid_frame_blocks(
+    frames: can_channel.CanColumns, block: int = 1 << 14
+) -> Iterator[list[can.Message]]:
+    """The frames of ``frames`` that are CAN frames (:func:`valid_mask`), in log order,
+    as python-can messages, ``block`` at a time (what ``exo-hil export`` writes: a
+    long log's frames are never all python-can objects at once)."""
+    rows = np.flatnonzero(valid_mask(frames))
+    for lo in range(0, len(rows), block):
+        yield [_message(f, f[7]) for f in can_channel.fields_of(frames, rows[lo : lo + block])]
 
 
 def can_fields(log: SessionLog) -> list[CanFields]:
@@ -219,11 +242,7 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
     )
     # records that are not CAN frames (frame_problem, vectorised) never decode, nor do
     # error and extended-id frames (an exo-hil DBC has 11-bit ids only)
-    valid = (
-        (ids >= 0)
-        & (ids < np.where(is_ext, 1 << 29, 1 << 11))
-        & np.where(is_fd, np.isin(lengths, sorted(FD_PAYLOAD_SIZES)), lengths <= 8)
-    )
+    valid = valid_mask(frames)
     plain = valid & ~(is_ext | frames.error)
     decoders = {}
     for fid in np.unique(ids[plain]).tolist():
@@ -289,5 +308,7 @@ __all__ = [
     "frame_audit",
     "frame_problem",
     "log_frames",
+    "valid_frame_blocks",
     "valid_frames",
+    "valid_mask",
 ]

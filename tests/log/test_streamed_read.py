@@ -171,3 +171,18 @@ def test_a_failing_reader_is_not_taken_for_a_corrupt_file(logs: dict[str, Path])
     for batch_bytes in (1, 32 << 20):  # while the file is read, and at its end
         with pytest.raises(RuntimeError, match="the reader broke"):
             read_log(logs["complete"], readers={"/timing": Broken}, batch_bytes=batch_bytes)
+
+
+def test_a_skipped_topic_is_counted_and_not_kept(logs: dict[str, Path]) -> None:
+    """What ``exo-hil export`` reads: the frames in columns, the other large topics
+    counted only (the statistics' count of messages still holds: not corrupt)."""
+    from exo_hil.cli.export import READERS
+
+    kept = read_log(logs["complete"])
+    log = read_log(logs["complete"], readers=READERS)
+    assert not log.corrupt and log.topics == kept.topics
+    for topic in READERS:
+        assert log.count(topic) == len(kept.raw(topic)) > 0, topic
+        with pytest.raises(ValueError, match="not kept"):
+            log.raw(topic)
+    assert can_channel.read(log) == can_channel.read(kept)

@@ -13,6 +13,8 @@ import can
 import numpy as np
 import pytest
 from click.testing import CliRunner, Result
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.writer import Writer
 
 from exo_hil.can.codec import Codec
@@ -26,8 +28,14 @@ from exo_hil.can.messages import (
 )
 from exo_hil.cli.main import cli
 from exo_hil.config import config_to_dict, dump_toml, load_config
-from exo_hil.log.can import CanBatch
-from exo_hil.report.frames import can_fields, frame_audit, frame_problem, valid_frames
+from exo_hil.log.can import CanBatch, CanColumns
+from exo_hil.report.frames import (
+    can_fields,
+    frame_audit,
+    frame_problem,
+    valid_frames,
+    valid_mask,
+)
 from exo_hil.report.logfile import read_log
 from exo_hil.runtime.recorder import SessionRecorder
 
@@ -267,6 +275,57 @@ def test_records_that_are_not_can_frames_are_skipped_and_counted(tmp_path: Path)
     assert (a.undecodable, a.statuses) == (b.undecodable, b.statuses)
     for x, y in zip(a.commanded, b.commanded, strict=True):
         assert np.array_equal(x, y)
+
+
+def test_export_writes_what_python_can_writes_of_the_valid_frames(tmp_path: Path) -> None:
+    """The export reads the frames into columns and writes them a block at a time: the
+    files are byte for byte python-can's writers fed the log's valid frames whole, on a
+    log with records that are not CAN frames."""
+    log = _session_log(tmp_path / "crafted.mcap", cycles=30, extra_can=tuple(BAD_RECORDS))
+    frames, skipped = valid_frames(read_log(log))
+    assert skipped == 6 and frames
+    for option in ("--candump", "--csv"):
+        expected = tmp_path / f"expected{option}"
+        writer: can.Listener = (
+            can.CanutilsLogWriter(expected, channel="can7")
+            if option == "--candump"
+            else can.CSVWriter(expected)
+        )
+        for _, msg in frames:
+            msg.channel = "can7"
+            writer.on_message_received(msg)
+        writer.stop()
+        out = tmp_path / f"out{option}"
+        result = _invoke("export", log, option, out, "--channel", "can7")
+        assert result.exit_code == 0, result.output
+        assert out.read_bytes() == expected.read_bytes(), option
+        assert f"{len(frames)} frames -> {out}" in result.stdout
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ident=st.integers(-1, 1 << 32),
+    ext=st.booleans(),
+    fd=st.booleans(),
+    length=st.integers(0, 70),
+)
+def test_the_columns_validity_is_frame_problem(
+    ident: int, ext: bool, fd: bool, length: int
+) -> None:
+    cols = CanColumns(
+        t_ns=np.zeros(1, dtype=np.int64),
+        ident=np.array([ident], dtype=np.int64),
+        extended=np.array([ext]),
+        fd=np.array([fd]),
+        brs=np.zeros(1, dtype=bool),
+        error=np.zeros(1, dtype=bool),
+        rx=np.ones(1, dtype=bool),
+        foreign=np.zeros(1, dtype=bool),
+        length=np.array([length], dtype=np.int64),
+        payload=np.zeros((1, length), dtype=np.uint8),
+    )
+    fields = (0, ident, ext, fd, False, False, True, bytes(length))
+    assert bool(valid_mask(cols)[0]) == (frame_problem(fields) is None)
 
 
 # ------------------------------------------------------------ 4-6. report verdicts
