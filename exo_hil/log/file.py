@@ -528,7 +528,11 @@ def _read_messages(
             sink.append(log_time, data[fields:])
         return
     unpack_head = _RECORD.unpack_from
-    view = memoryview(data)  # a payload is copied once, into its topic's buffer
+    view = memoryview(data)
+    # per topic, the times and payloads (views of ``data``) of its messages: copied
+    # into its buffers after the walk, once per payload length (a channel defined
+    # inside the chunk takes the messages after its definition, as the walk meets them)
+    found: dict[int, tuple[Messages, list[int], list[memoryview]]] = {}
     pos, end = 0, len(data)
     while pos < end:
         opcode, length = unpack_head(data, pos)
@@ -537,7 +541,13 @@ def _read_messages(
             cid, _, log_time, _ = unpack_msg(data, pos)
             sink = channels.get(cid)
             if sink is not None:
-                sink.append(log_time, view[pos + fields : pos + length])
+                got = found.get(id(sink))
+                if got is None:
+                    got = found[id(sink)] = (sink, [], [])
+                got[1].append(log_time)
+                got[2].append(view[pos + fields : pos + length])
         elif opcode in (_OP_CHANNEL, _OP_SCHEMA):  # writers may put these inside chunks
             on_channel(data[pos : pos + length], opcode)
         pos += length
+    for sink, t_ns, payloads in found.values():
+        sink.extend(t_ns, payloads)

@@ -74,6 +74,35 @@ class Messages(Sequence[tuple[int, bytes]]):
         self._length.append(n)
         self._buckets[n] += data
 
+    def extend(self, t_ns: list[int], payloads: list[memoryview]) -> None:
+        """Add messages, in order (a chunk's messages of this topic: its payloads of
+        one length joined into their buffer at once)."""
+        lengths = list(map(len, payloads))
+        if not lengths:
+            return
+        first = lengths[0]
+        if lengths.count(first) == len(lengths):  # one length: the usual chunk
+            groups = {first: payloads}
+        else:
+            groups = {}
+            for n, data in zip(lengths, payloads, strict=True):
+                groups.setdefault(n, []).append(data)
+        slots = []
+        for n, same in groups.items():
+            count = self._counts.get(n, 0)
+            if not count:
+                self._buckets[n] = bytearray()
+            self._counts[n] = count + len(same)
+            self._buckets[n] += b"".join(same)
+            slots.append(range(count, count + len(same)))
+        if len(groups) == 1:
+            self._slot.extend(slots[0])
+        else:  # each message's row in its length's buffer, in log order
+            nexts = {n: iter(r) for n, r in zip(groups, slots, strict=True)}
+            self._slot.extend(next(nexts[n]) for n in lengths)
+        self._times.fromlist(t_ns)
+        self._length.fromlist(lengths)
+
     def clear(self) -> None:
         """Forget every message (the views :meth:`packed` gave out keep theirs)."""
         self._times, self._length, self._slot = array("Q"), array("q"), array("q")

@@ -44,6 +44,12 @@ def test_packed_messages_are_the_pairs(messages: list[tuple[int, bytes]], cut: i
     for length, (rows, matrix) in packed.by_length.items():
         assert [messages[r][1] for r in rows.tolist()] == [bytes(row) for row in matrix]
         assert all(len(messages[r][1]) == length for r in rows.tolist())
+    by_chunk = Messages()  # as read_log adds a chunk's messages: all at once
+    for lo in range(0, len(messages), 7):
+        part = messages[lo : lo + 7]
+        by_chunk.extend([t for t, _ in part], [memoryview(d) for _, d in part])
+    assert list(by_chunk) == messages
+    assert by_chunk.packed().slot.tolist() == packed.slot.tolist()
     kept = Messages(messages)
     kept.truncate(cut)  # a chunk that did not parse to its end
     assert list(kept) == messages[:cut] and kept.nbytes == sum(len(d) for _, d in messages[:cut])
