@@ -10,6 +10,8 @@ for ``--duration`` seconds first. For each log it prints, as the median of
   :func:`~exo_hil.log.controller.read_reference` (protobuf, message by message);
 - ``/joint_states`` and ``/joint_targets``: :func:`exo_hil.log.joints.read` against
   :func:`~exo_hil.log.joints.read_reference`;
+- ``/timing``: :func:`exo_hil.log.timing.read` against
+  :func:`~exo_hil.log.timing.read_reference`;
 - ``/can`` for the limits audit: :func:`exo_hil.log.can.columns` and the batch audit
   on it against :func:`exo_hil.log.can.read` (tuples, as the audit read them before)
   and the frame-by-frame audit;
@@ -37,6 +39,7 @@ from exo_hil.config import load_config
 from exo_hil.log import can as can_channel
 from exo_hil.log import controller as controller_channel
 from exo_hil.log import joints as joints_channel
+from exo_hil.log import timing as timing_channel
 from exo_hil.log.file import SessionLog, read_log
 from exo_hil.report.analysis import analyze, log_codec, log_config
 from exo_hil.report.frames import frame_audit
@@ -75,6 +78,13 @@ def bench(path: Path, repeat: int) -> None:
         ref_t, ref = _median_s(path, partial(joints_channel.read_reference, topic=topic), repeat)
         _same_arrays(vars(fast), vars(ref))
         rows.append((topic, fast_t, ref_t))
+
+    fast_t, fast = _median_s(path, timing_channel.read, repeat)
+    ref_t, ref = _median_s(path, timing_channel.read_reference, repeat)
+    assert fast.phase == ref.phase
+    numbers = [k for k in vars(ref) if k != "phase"]
+    _same_arrays({k: getattr(fast, k) for k in numbers}, {k: getattr(ref, k) for k in numbers})
+    rows.append(("/timing", fast_t, ref_t))
 
     cfg = log_config(read_log(path))
 

@@ -183,11 +183,7 @@ class Reader:
         for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
             if len(sk.names) != n:
                 continue
-            at = sk.at  # per value: its offset, -1 where the field is absent (0.0)
-            cols = np.ascontiguousarray(matrix[:, np.maximum(at, 0)[:, None] + np.arange(8)])
-            values = cols.view("<f8")[..., 0]
-            values[:, at < 0] = 0.0
-            flat[where == s] = values
+            flat[where == s] = skeleton.fixed64(matrix, sk.at).view("<f8")
         for j in np.flatnonzero(where < 0).tolist():
             flat[j] = alone[int(kept[j])][1]
         if len(kept):

@@ -122,6 +122,18 @@ def parse_alone(
     return out
 
 
+def fixed64(matrix: NDArray[np.uint8], at: NDArray[np.int64]) -> NDArray[np.uint64]:
+    """The little-endian 8-byte numbers at the offsets ``at`` of every row of
+    ``matrix``, shape (rows, len(at)); 0 where an offset is -1 (the field is absent,
+    protobuf's 0), also in messages too short to hold any number."""
+    out = np.zeros((len(matrix), len(at)), dtype="<u8")
+    present = np.flatnonzero(at >= 0)
+    if len(present):
+        cols = np.ascontiguousarray(matrix[:, at[present, None] + np.arange(8)])
+        out[:, present] = cols.view("<u8")[..., 0]
+    return out
+
+
 #: rows compared at a time (bounds the temporaries of a long log's matrix)
 _BLOCK = 1 << 15
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from exo_hil.log import wire
+from exo_hil.log import skeleton, wire
 from exo_hil.log.file import SessionLog
 from exo_hil.log.schema import message_class, project_schema
 
@@ -95,7 +95,108 @@ class TimingSeries:
 
 
 def read(log: SessionLog) -> TimingSeries:
-    """Every ``/timing`` message (damaged ones counted in ``log.undecodable``)."""
+    """Every ``/timing`` message (damaged ones counted in ``log.undecodable``).
+
+    Columnar (:mod:`exo_hil.log.skeleton`): the messages of one phase are the same
+    bytes but for their fixed-width numbers, so each field is one slice of its
+    layout's byte matrix; what no skeleton takes is parsed one message at a time, as
+    :func:`read_reference` does, which this agrees with bit for bit."""
+    messages = log.packed(TOPIC)
+    cls = message_class(SCHEMA_NAME, schema_data())
+    grouping = skeleton.group(messages, lambda data: _Timing.of(data, cls))
+    alone = skeleton.parse_alone(grouping, messages, cls, _phase_and_values)
+    which = grouping.which
+    bad = int((which == skeleton.DAMAGED).sum())
+    if bad:
+        log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
+    kept = np.flatnonzero(which != skeleton.DAMAGED)
+    where = which[kept]
+    sks = grouping.skeletons
+    bits = np.zeros((len(kept), len(_NUMBERS)), dtype="<u8")  # each field's 8 bytes
+    for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
+        bits[where == s] = skeleton.fixed64(matrix, sk.at)
+    phase = [sks[s].phase if s >= 0 else "" for s in where.tolist()]
+    for j in np.flatnonzero(where < 0).tolist():
+        phase[j], row = alone[int(kept[j])]
+        bits[j] = row
+    ints, floats = bits.view(np.int64), bits.view("<f8")
+    return TimingSeries(
+        t_ns=messages.t_ns[kept].astype(np.int64),
+        cycle=ints[:, 0].copy(),
+        phase=phase,
+        cycle_time_s=floats[:, 1].copy(),
+        jitter_s=floats[:, 2].copy(),
+        overruns=ints[:, 3].copy(),
+        read_s=floats[:, 4].copy(),
+        control_s=floats[:, 5].copy(),
+        slot_s=floats[:, 6].copy(),
+        log_s=floats[:, 7].copy(),
+        cpu_s=floats[:, 8].copy(),
+    )
+
+
+#: the numeric fields of ``Timing``, in :class:`TimingSeries`' order (all 8 bytes:
+#: fixed64 or double)
+_NUMBERS = (1, 3, 4, 5, 6, 7, 8, 9, 10)
+_FIELDS = {2: wire.LEN, **dict.fromkeys(_NUMBERS, wire.I64)}
+
+
+def _phase_and_values(m: Any) -> tuple[str, list[int]]:
+    """A decoded message's phase and the 8 bytes of each number (as an unsigned int)."""
+    row = []
+    for name in _NAMES:
+        value = getattr(m, name)
+        row.append(value if isinstance(value, int) else _BITS.unpack(struct.pack("<d", value))[0])
+    return m.phase, row
+
+
+_NAMES = (
+    *("cycle", "cycle_time_s", "jitter_s", "overruns", "read_s"),
+    *("control_s", "slot_s", "log_s", "cpu_s"),
+)
+_BITS = struct.Struct("<Q")
+
+
+@dataclass
+class _Timing(skeleton.Skeleton):
+    """One layout of ``Timing``: its phase, and the offset of each number (-1: absent,
+    protobuf's 0)."""
+
+    phase: str
+    at: NDArray[np.int64]
+
+    @classmethod
+    def of(cls, data: bytes, message: Any) -> _Timing | None:
+        """The layout of ``data``; None if protobuf does not decode it, a field is
+        there twice or of another wire type, or the walk does not find the numbers
+        protobuf found."""
+        try:
+            m = message.FromString(data)
+        except Exception:  # the runtime's DecodeError
+            return None
+        care = skeleton.care_for(data)
+        try:
+            found = skeleton.once(skeleton.fields(data, 0, len(data)), _FIELDS)
+            if found is None:
+                return None
+            phase = data[found[2][2] : found[2][3]].decode() if 2 in found else ""
+        except (skeleton.Malformed, UnicodeDecodeError):
+            return None
+        at = []
+        for number in _NUMBERS:
+            f = found.get(number)
+            at.append(f[2] if f else -1)
+            if f:
+                care[f[2] : f[3]] = skeleton.FREE
+        mine = [_BITS.unpack_from(data, a)[0] if a >= 0 else 0 for a in at]
+        if phase != m.phase or mine != _phase_and_values(m)[1]:
+            return None
+        return cls(care, phase, np.array(at, dtype=np.int64))
+
+
+def read_reference(log: SessionLog) -> TimingSeries:
+    """:func:`read`, one message at a time through the protobuf runtime: the reference
+    the columnar reader is tested against."""
     cls = message_class(SCHEMA_NAME, schema_data())
     blocks: list[list[NDArray[Any]]] = []
     phase: list[str] = []

@@ -19,6 +19,7 @@ def test_bench_analysis_prints_every_reader_against_its_reference(
     path, _ = default_log
     assert module.main([str(path), "--repeat", "1"]) == 0
     out = capsys.readouterr().out
-    for row in ("/controller", "/joint_states", "/joint_targets", "/can frames", "limits audit"):
+    rows = ("/controller", "/joint_states", "/joint_targets", "/timing", "/can frames")
+    for row in (*rows, "limits audit"):
         assert row in out
     assert "analyze (after the read)" in out

@@ -134,3 +134,14 @@ def test_a_stamp_of_the_same_length_that_does_not_parse_is_damaged() -> None:
     assert series.position[:, 0].tolist() == [1.0, 1.0]
     assert log.undecodable == {TOPIC: 1}
     _agree([good, broken, good])
+
+
+def test_joints_without_values_in_a_short_message_agree() -> None:
+    """Another writer's message whose joints have no value fields (protobuf's zeros):
+    shorter than one number, it is read as zeros, not an index past its end."""
+    bare = wire.tag(2, wire.LEN) + wire.varint(0)  # one joint, no name, no values
+    named = wire.tag(2, wire.LEN) + wire.varint(5) + wire.string_field(1, "hip")
+    _agree([bare, bare, bare])
+    _agree([named, named, bare])
+    series = joints_channel.read(_log([named, named]), TOPIC)
+    assert series.names == ["hip"] and series.position.tolist() == [[0.0], [0.0]]
