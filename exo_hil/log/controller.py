@@ -194,29 +194,53 @@ class ControllerSeries:
     values: dict[str, NDArray[np.float64]]
 
 
-def read(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
-    """Every ``/controller`` message (only the info entries in ``keys``, if given);
-    damaged ones are counted in ``log.undecodable``.
+#: which info entries to read: a set of names, a test of a name, or None: every one
+Keys = set[str] | Callable[[str], bool] | None
+
+
+def selected(keys: Keys, name: str) -> bool:
+    """Whether ``keys`` selects the entry ``name``."""
+    if keys is None:
+        return True
+    return keys(name) if callable(keys) else name in keys
+
+
+def read(log: SessionLog, keys: Keys = None) -> ControllerSeries:
+    """Every ``/controller`` message (only the info entries ``keys`` selects, if
+    given); damaged ones are counted in ``log.undecodable``.
 
     Columnar (:mod:`exo_hil.log.skeleton`): the messages of one info layout differ
     only in their numbers, so each entry's numbers are one slice of its layout's byte
     matrix; what no skeleton takes is parsed one message at a time, as
     :func:`read_reference` does, which this reader agrees with bit for bit. A log
-    read with :func:`reader` has the series already (every entry)."""
+    read with :func:`reader` has the series already: those entries it kept (asking it
+    for others is a ``ValueError``)."""
     cached = log.cache.get(_KEY)
-    if isinstance(cached, ControllerSeries):
-        if keys is None:
-            return cached
-        values = {k: v for k, v in cached.values.items() if k in keys}
-        return ControllerSeries(cached.t_ns, cached.phase, cached.controller, values)
+    if isinstance(cached, Reader):
+        kept = cached.keys
+        if (
+            kept is not None
+            and keys is not kept
+            and not (isinstance(keys, set) and all(selected(kept, k) for k in keys))
+        ):
+            raise ValueError(
+                f"{TOPIC} was read as the log was read, keeping some of its entries only"
+                " (read_log's readers): read the log without them for every entry"
+            )
+        series = cached.series
+        if keys is None or keys is kept:
+            return series
+        values = {k: v for k, v in series.values.items() if selected(keys, k)}
+        return ControllerSeries(series.t_ns, series.phase, series.controller, values)
     whole = Reader(log, keys)
     whole.feed(log.packed(TOPIC))
     return whole.result()
 
 
-def reader(log: SessionLog) -> Reader:
-    """What :func:`~exo_hil.log.file.read_log` streams ``/controller`` through."""
-    return Reader(log)
+def reader(keys: Keys = None) -> Callable[[SessionLog], Reader]:
+    """What :func:`~exo_hil.log.file.read_log` streams ``/controller`` through,
+    keeping the entries ``keys`` selects (None: every one)."""
+    return lambda log: Reader(log, keys)
 
 
 #: where the streamed series is kept in ``log.cache``
@@ -226,8 +250,9 @@ _KEY = "controller series"
 class Reader:
     """:func:`read`, batch by batch (a :class:`~exo_hil.log.file.TopicReader`)."""
 
-    def __init__(self, log: SessionLog, keys: set[str] | None = None) -> None:
+    def __init__(self, log: SessionLog, keys: Keys = None) -> None:
         self.log, self.keys = log, keys
+        self.series = ControllerSeries(np.zeros(0, dtype=np.int64), [], [], {})
         self.times: list[NDArray[np.int64]] = []
         self.phase: list[str] = []
         self.controller: list[str] = []
@@ -270,9 +295,10 @@ class Reader:
         return ControllerSeries(times, self.phase, self.controller, values)
 
     def finish(self) -> None:
-        """Keep the series for :func:`read`."""
-        self.log.cache[_KEY] = self.result()
+        """Keep the series (and what it kept) for :func:`read`."""
+        self.series = self.result()
         self.values = []
+        self.log.cache[_KEY] = self
 
 
 def _texts_and_entries(m: Any) -> tuple[str, str, dict[str, list[list[float]]]]:
@@ -291,7 +317,7 @@ def _columns(
     skeletons: list[_Skeleton],
     matrices: list[NDArray[np.uint8]],
     alone: dict[int, tuple[str, str, dict[str, list[list[float]]]]],
-    keys: set[str] | None,
+    keys: Keys,
 ) -> dict[str, NDArray[np.float64]]:
     """The numeric entries that every message has exactly once, with the same number
     of values (the rule of :func:`read_reference`), as (messages, values) arrays."""
@@ -301,7 +327,7 @@ def _columns(
     out: dict[str, NDArray[np.float64]] = {}
     for name in sorted(set().union(*groups)) if groups else []:
         found = [g.get(name, []) for g in groups]
-        if (keys is not None and name not in keys) or any(len(f) != 1 for f in found):
+        if not selected(keys, name) or any(len(f) != 1 for f in found):
             continue
         count = found[0][0]
         if any(f[0] != count for f in found):
@@ -375,7 +401,7 @@ _TOP = {1: wire.I64, 2: wire.LEN, 3: wire.LEN, 4: wire.I64}
 _ENTRY = {1: wire.LEN, 2: wire.LEN, 3: wire.LEN}
 
 
-def read_reference(log: SessionLog, keys: set[str] | None = None) -> ControllerSeries:
+def read_reference(log: SessionLog, keys: Keys = None) -> ControllerSeries:
     """:func:`read`, one message at a time through the protobuf runtime: the reference
     the columnar reader is tested against."""
     cls = message_class(SCHEMA_NAME, schema_data())
@@ -390,7 +416,7 @@ def read_reference(log: SessionLog, keys: set[str] | None = None) -> ControllerS
         phases.append(m.phase)
         laws.append(m.controller)
         for e in m.info:
-            if (keys is not None and e.name not in keys) or not e.values:
+            if not selected(keys, e.name) or not e.values:
                 continue
             col = columns.setdefault(e.name, [])
             if len(col) != row or lengths.setdefault(e.name, len(e.values)) != len(e.values):

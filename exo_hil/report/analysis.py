@@ -38,7 +38,7 @@ from exo_hil.log.file import SessionLog, TopicReader, read_log
 from exo_hil.metrics import Chatter, chatter, rms_error
 from exo_hil.profiles import status_lsb
 from exo_hil.report.frames import frame_audit
-from exo_hil.report.series import Series, read_series
+from exo_hil.report.series import Series, psi_entry, read_series
 from exo_hil.report.timing import CycleTiming, cycle_timing
 from exo_hil.runtime.monitor import range_checked
 
@@ -342,7 +342,7 @@ def _motion_audit(cfg: Config, codec: Codec, frames: Any, i: int) -> dict[str, A
 #: columns only, not the messages (a long log's report costs ≈ its columns)
 ANALYSIS_READERS: dict[str, Callable[[SessionLog], TopicReader]] = {
     can_channel.TOPIC: can_channel.reader,
-    controller_channel.TOPIC: controller_channel.reader,
+    controller_channel.TOPIC: controller_channel.reader(psi_entry),  # the series' entries
     joints_channel.STATES: joints_channel.reader(joints_channel.STATES),
     joints_channel.TARGETS: joints_channel.reader(joints_channel.TARGETS),
 }

@@ -34,12 +34,18 @@ class Series:
     psi_diag: dict[str, FloatArray] = field(default_factory=dict)
 
 
+def psi_entry(name: str) -> bool:
+    """Whether the controller's info entry ``name`` is a ψ̂ estimate (what the series
+    keeps of ``/controller``)."""
+    return name.startswith("psi")
+
+
 def read_series(log: SessionLog, n: int) -> Series:
     """The :class:`Series` of ``log`` for ``n`` joints (a topic whose messages have
     another joint count gives no samples)."""
     states = joints_channel.read(log, joints_channel.STATES)
     targets = joints_channel.read(log, joints_channel.TARGETS)
-    ctrl = controller_channel.read(log)
+    ctrl = controller_channel.read(log, psi_entry)
     m = min(len(states.t_ns), len(targets.t_ns), len(ctrl.t_ns))
     if states.position.shape[1:] != (n,) or targets.position.shape[1:] != (n,):
         m = 0

@@ -67,7 +67,7 @@ def _same_series(log_a: SessionLog, log_b: SessionLog, keys: set[str] | None) ->
     assert log_a.undecodable == log_b.undecodable
     messages = [data for _, data in log_b.raw(controller_channel.TOPIC)]
     for batch in BATCHES:  # as read_log streams it: the same, batch by batch
-        log_c = streamed(messages, controller_channel.reader, batch)
+        log_c = streamed(messages, controller_channel.reader(), batch)
         got = controller_channel.read(log_c, keys)
         assert np.array_equal(got.t_ns, ref.t_ns // 1000)  # the times here: 0, 1, ...
         assert got.phase == ref.phase and got.controller == ref.controller

@@ -192,3 +192,23 @@ def test_a_skipped_topic_is_counted_and_not_kept(logs: dict[str, Path]) -> None:
         with pytest.raises(ValueError, match="not kept"):
             log.raw(topic)
     assert can_channel.read(log) == can_channel.read(kept)
+
+
+def test_the_analysis_keeps_the_controller_entries_its_series_reads(
+    logs: dict[str, Path],
+) -> None:
+    """The ψ̂ entries only: asking the log for another entry says so, it does not give
+    a series without it."""
+    from exo_hil.report.series import psi_entry
+
+    log = read_for_analysis(logs["complete"])
+    kept = controller_channel.read(read_log(logs["complete"]))
+    series = controller_channel.read(log, psi_entry)
+    assert sorted(series.values) == sorted(k for k in kept.values if k.startswith("psi"))
+    assert series.values and all(
+        series.values[k].tobytes() == kept.values[k].tobytes() for k in series.values
+    )
+    assert controller_channel.read(log, {"psi1"}).values.keys() == {"psi1"}
+    for keys in (None, {"psi1", "theta"}, lambda k: True):
+        with pytest.raises(ValueError, match="keeping some of its entries only"):
+            controller_channel.read(log, keys)
