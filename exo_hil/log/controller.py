@@ -297,7 +297,7 @@ class Reader:
     def finish(self) -> None:
         """Keep the series (and what it kept) for :func:`read`."""
         self.series = self.result()
-        self.values = []
+        self.values, self.times = [], []
         self.log.cache[_KEY] = self
 
 
