@@ -13,6 +13,8 @@ Two ways through the same checks:
 
 from __future__ import annotations
 
+import contextlib
+from array import array
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -165,49 +167,67 @@ def frame_audit(
 
 
 def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
+    """:class:`FrameAudit` with ``codec.decode`` of each frame as a python-can message,
+    a block of frames at a time (a drive profile's codec, the reference of the batch
+    audit): the frames are never all python-can objects at once, nor the values Python
+    floats."""
     index = {node: i for i, node in enumerate(nodes)}
-    commanded: list[list[float]] = [[] for _ in nodes]
-    control: list[list[int]] = [[] for _ in nodes]
-    applied: list[list[float]] = [[] for _ in nodes]
-    applied_t: list[list[int]] = [[] for _ in nodes]
-    position: list[list[float]] = [[] for _ in nodes]
-    velocity: list[list[float]] = [[] for _ in nodes]
-    state: list[list[int]] = [[] for _ in nodes]
-    frames = decoded_frames(log, codec)
-    fields = can_fields(log)
-    invalid = sum(1 for f in fields if frame_problem(f) is not None)
-    undecodable = n_cmd = n_status = 0
-    for (t_ns, *_), (direction, msg) in zip(fields, frames, strict=True):
-        if msg is None:
-            undecodable += 1
-        elif direction == "tx" and isinstance(msg, TorqueCommand):
-            n_cmd += 1
-            for sp in msg.setpoints:
-                if sp.node in index:
-                    commanded[index[sp.node]].append(sp.torque_nm)
-                    control[index[sp.node]].append(int(sp.control))
-        elif direction == "rx" and isinstance(msg, DriveStatus) and msg.node in index:
-            n_status += 1
-            i = index[msg.node]
-            applied[i].append(msg.torque_nm)
-            applied_t[i].append(t_ns)
-            position[i].append(msg.position_rad)
-            velocity[i].append(msg.velocity_rad_s)
-            state[i].append(int(msg.state))
+    commanded, applied, position, velocity = ([array("d") for _ in nodes] for _ in range(4))
+    control, applied_t, state = ([array("q") for _ in nodes] for _ in range(3))
+    frames = can_channel.columns(log)
+    invalid = undecodable = n_cmd = n_status = 0
+    decode = codec.decode
+    for lo in range(0, frames.count, _BLOCK):
+        for fields in can_channel.fields_of(frames, np.arange(lo, min(lo + _BLOCK, frames.count))):
+            msg: Message | None = None
+            if frame_problem(fields) is not None:
+                invalid += 1
+            else:
+                with contextlib.suppress(FrameError):  # msg stays None: undecodable
+                    msg = decode(_message(fields, fields[7]))
+            rx = fields[6]
+            if msg is None:
+                undecodable += 1
+            elif not rx and isinstance(msg, TorqueCommand):
+                n_cmd += 1
+                for sp in msg.setpoints:
+                    if sp.node in index:
+                        commanded[index[sp.node]].append(sp.torque_nm)
+                        control[index[sp.node]].append(int(sp.control))
+            elif rx and isinstance(msg, DriveStatus) and msg.node in index:
+                n_status += 1
+                i = index[msg.node]
+                applied[i].append(msg.torque_nm)
+                t_ns = fields[0]  # as the columns hold it: a time past 2**63 - 1 ns wraps
+                applied_t[i].append(t_ns - (1 << 64) if t_ns >> 63 else t_ns)
+                position[i].append(msg.position_rad)
+                velocity[i].append(msg.velocity_rad_s)
+                state[i].append(int(msg.state))
+
+    def floats(values: list[array[float]]) -> list[FloatArray]:
+        return [np.frombuffer(v, dtype=np.float64).copy() for v in values]
+
+    def ints(values: list[array[int]]) -> list[NDArray[np.int64]]:
+        return [np.frombuffer(v, dtype=np.int64).copy() for v in values]
+
     return FrameAudit(
-        frames=len(frames),
+        frames=frames.count,
         undecodable=undecodable,
         commands=n_cmd,
         statuses=n_status,
-        commanded=[np.array(c, dtype=float) for c in commanded],
-        control=[np.array(c, dtype=np.int64) for c in control],
-        applied=[np.array(a, dtype=float) for a in applied],
-        applied_t_ns=[np.array(t, dtype=np.int64) for t in applied_t],
+        commanded=floats(commanded),
+        control=ints(control),
+        applied=floats(applied),
+        applied_t_ns=ints(applied_t),
         invalid=invalid,
-        position=[np.array(p, dtype=float) for p in position],
-        velocity=[np.array(v, dtype=float) for v in velocity],
-        state=[np.array(x, dtype=np.int64) for x in state],
+        position=floats(position),
+        velocity=floats(velocity),
+        state=ints(state),
     )
+
+
+#: frames made python-can messages at a time (the frame-by-frame audit, the export)
+_BLOCK = 1 << 14
 
 
 class _Parts:
