@@ -1,14 +1,14 @@
 """The ``/can`` frames of a session log: read, decode, and reduce to the limits audit.
 
-Two ways through the same checks:
-
-- :func:`log_frames` / :func:`decoded_frames`: every record as a python-can message,
-  decoded one by one with :meth:`Codec.decode <exo_hil.can.codec.Codec.decode>`
-  (what ``exo-hil export`` writes, and the reference of the audit);
+- :func:`log_frames` / :func:`valid_frames`: every record as a python-can message
+  (the reference of what ``exo-hil export`` writes, a block at a time, with
+  :func:`valid_frame_blocks`);
 - :func:`frame_audit`: the torques the audit needs, decoded per frame id in one batch
   (:mod:`exo_hil.can.columns`), about ten times faster on a 20 s log. With
-  ``batch=False`` it runs on :func:`decoded_frames` instead; the tests hold the two
-  equal, on real logs and on corrupted ones.
+  ``batch=False`` (and for a drive profile's codec, which has no batch decoder) it
+  decodes the frames one by one with :meth:`Codec.decode
+  <exo_hil.can.codec.Codec.decode>` instead, a block at a time; the tests hold the
+  two equal, on real logs and on corrupted ones.
 """
 
 from __future__ import annotations
@@ -114,23 +114,6 @@ def valid_frames(log: SessionLog) -> tuple[list[tuple[str, can.Message]], int]:
     frames = log_frames(log)
     out = [fr for f, fr in zip(fields, frames, strict=True) if frame_problem(f) is None]
     return out, len(frames) - len(out) + log.undecodable.get("/can", 0)
-
-
-def decoded_frames(log: SessionLog, codec: Codec) -> list[tuple[str, Message | None]]:
-    """``(direction, message)`` of every ``/can`` frame, None where it does not decode."""
-    cached = log.cache.get("decoded_frames")
-    if cached is not None:
-        return cached  # type: ignore[no-any-return]
-    out: list[tuple[str, Message | None]] = []
-    decode = codec.decode
-    for fields, (direction, frame) in zip(can_fields(log), log_frames(log), strict=True):
-        try:
-            msg: Message | None = None if frame_problem(fields) else decode(frame)
-        except FrameError:
-            msg = None
-        out.append((direction, msg))
-    log.cache["decoded_frames"] = out
-    return out
 
 
 @dataclass
@@ -324,7 +307,6 @@ __all__ = [
     "CanFields",
     "FrameAudit",
     "can_fields",
-    "decoded_frames",
     "frame_audit",
     "frame_problem",
     "log_frames",
