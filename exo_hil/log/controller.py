@@ -261,18 +261,13 @@ class Reader:
 
     def feed(self, messages: Packed) -> None:
         """Decode one batch of ``/controller`` messages."""
-        log = self.log
         cls = message_class(SCHEMA_NAME, schema_data())
-        grouping = skeleton.group(messages, lambda data: _Skeleton.of(data, cls))
-        alone = skeleton.parse_alone(grouping, messages, cls, _texts_and_entries)
-        which = grouping.which
-        bad = int((which == skeleton.DAMAGED).sum())
-        if bad:
-            log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
-        kept = np.flatnonzero(which != skeleton.DAMAGED)
+        grouping, alone, kept = skeleton.decode(
+            self.log, TOPIC, messages, cls, lambda data: _Skeleton.of(data, cls), _texts_and_entries
+        )
         if not len(kept):
             return
-        where = which[kept]
+        where = grouping.which[kept]
         sks = grouping.skeletons
         for row, s in zip(kept.tolist(), where.tolist(), strict=True):
             phase, law = (sks[s].phase, sks[s].law) if s >= 0 else alone[row][:2]

@@ -134,6 +134,26 @@ def fixed64(matrix: NDArray[np.uint8], at: NDArray[np.int64]) -> NDArray[np.uint
     return out
 
 
+def decode(
+    log: Any,
+    topic: str,
+    messages: Packed,
+    message: Any,
+    skeleton_of: Callable[[bytes], S | None],
+    take: Callable[[Any], T],
+) -> tuple[Grouping[S], dict[int, T], NDArray[np.int64]]:
+    """:func:`group` and :func:`parse_alone` of a topic's ``messages``: the grouping,
+    ``take`` of each message no skeleton took, and the indexes of the messages that
+    decode, in log order; the damaged ones are counted in ``log.undecodable``."""
+    grouping = group(messages, skeleton_of)
+    alone = parse_alone(grouping, messages, message, take)
+    damaged = grouping.which == DAMAGED
+    bad = int(damaged.sum())
+    if bad:
+        log.undecodable[topic] = log.undecodable.get(topic, 0) + bad
+    return grouping, alone, np.flatnonzero(~damaged)
+
+
 #: rows compared at a time (bounds the temporaries of a long log's matrix)
 _BLOCK = 1 << 15
 

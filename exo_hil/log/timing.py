@@ -103,14 +103,10 @@ def read(log: SessionLog) -> TimingSeries:
     :func:`read_reference` does, which this agrees with bit for bit."""
     messages = log.packed(TOPIC)
     cls = message_class(SCHEMA_NAME, schema_data())
-    grouping = skeleton.group(messages, lambda data: _Timing.of(data, cls))
-    alone = skeleton.parse_alone(grouping, messages, cls, _phase_and_values)
-    which = grouping.which
-    bad = int((which == skeleton.DAMAGED).sum())
-    if bad:
-        log.undecodable[TOPIC] = log.undecodable.get(TOPIC, 0) + bad
-    kept = np.flatnonzero(which != skeleton.DAMAGED)
-    where = which[kept]
+    grouping, alone, kept = skeleton.decode(
+        log, TOPIC, messages, cls, lambda data: _Timing.of(data, cls), _phase_and_values
+    )
+    where = grouping.which[kept]
     sks = grouping.skeletons
     bits = np.zeros((len(kept), len(_NUMBERS)), dtype="<u8")  # each field's 8 bytes
     for s, (sk, matrix) in enumerate(zip(sks, grouping.matrices, strict=True)):
