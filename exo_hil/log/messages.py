@@ -158,10 +158,6 @@ class Messages(Sequence[tuple[int, bytes]]):
         """The payloads' bytes."""
         return sum(len(b) for b in self._buckets.values())
 
-    def payloads(self) -> list[bytes]:
-        """Every payload, in log order (a copy of each)."""
-        return [data for _, data in self]
-
     def packed(self) -> Packed:
         """The messages as arrays: views of this store's buffers, no copy."""
         length = np.frombuffer(self._length, dtype=np.int64) if self else _EMPTY_I

@@ -65,8 +65,12 @@ def valid_mask(frames: can_channel.CanColumns) -> NDArray[np.bool_]:
     )
 
 
+#: frames made python-can messages at a time (the frame-by-frame audit, the export)
+_BLOCK = 1 << 14
+
+
 def valid_frame_blocks(
-    frames: can_channel.CanColumns, block: int = 1 << 14
+    frames: can_channel.CanColumns, block: int = _BLOCK
 ) -> Iterator[list[can.Message]]:
     """The frames of ``frames`` that are CAN frames (:func:`valid_mask`), in log order,
     as python-can messages, ``block`` at a time (what ``exo-hil export`` writes: a
@@ -207,10 +211,6 @@ def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> Fr
         velocity=floats(velocity),
         state=ints(state),
     )
-
-
-#: frames made python-can messages at a time (the frame-by-frame audit, the export)
-_BLOCK = 1 << 14
 
 
 class _Parts:
