@@ -214,6 +214,7 @@ def read_reference(log: SessionLog) -> TimingSeries:
     if not blocks:
         blocks.append([np.zeros(0, dtype=d) for d in _DTYPES])
     c = [np.concatenate(parts) for parts in zip(*blocks, strict=True)]
+    c[0], c[1], c[4] = (c[k].view(np.int64) for k in (0, 1, 4))
     return TimingSeries(
         t_ns=c[0],
         cycle=c[1],
@@ -231,7 +232,9 @@ def read_reference(log: SessionLog) -> TimingSeries:
 
 #: messages decoded to a block of arrays at a time
 _BLOCK = 1 << 14
-_DTYPES = (np.int64, np.int64, float, float, np.int64, float, float, float, float, float)
+#: the log time, the cycle and the overruns are unsigned on the wire: read as they are
+#: and seen as int64 (past 2**63 - 1 they wrap, as in the columnar reader)
+_DTYPES = (np.uint64, np.uint64, float, float, np.uint64, float, float, float, float, float)
 
 
 def processor_share(

@@ -93,3 +93,13 @@ def test_a_steady_log_is_read_in_columns(
     assert series.cycle.tolist() == list(range(50))
     assert series.phase == ["move"] * 4 + ["run"] * 46
     assert np.array_equal(series.overruns, np.arange(50) // 7)
+
+
+def test_counts_past_int64_wrap_in_both_readers() -> None:
+    """fixed64 cycles and overruns past 2**63 - 1 (another writer's) wrap into the
+    int64 columns alike; they are not an OverflowError of the reference."""
+    big = wire.tag(1, wire.I64) + struct.pack("<Q", 2**63) + wire.tag(5, wire.I64)
+    big += struct.pack("<Q", 2**64 - 1)
+    _agree([big, big])
+    series = timing_channel.read(_log([big]))
+    assert series.cycle.tolist() == [-(2**63)] and series.overruns.tolist() == [-1]

@@ -99,23 +99,27 @@ def test_a_sigkilled_session_loses_at_most_its_open_chunk(tmp_path: Path) -> Non
     data = log.read_bytes()
     records = _records(data)
     offset, opcode, length = records[-1]
-    # the writer's open chunk: its record header still holds the placeholder length
-    assert opcode == 0x06 and length == _PLACEHOLDER
     session = read_log(log)
     assert session.truncated and not session.corrupt
-    # said in words, not as the placeholder's 18 446 744 073 709 551 615 bytes
-    assert "open chunk" in session.truncation_reason, session.truncation_reason
-    assert str(_PLACEHOLDER) not in session.truncation_reason
     cycles = [int(c) for c in timing_channel.read(session).cycle]
     assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))  # a prefix, no gap
-    # what was lost is the open chunk: at most 64 KiB of message records, and it
-    # starts right where the complete chunks end
-    lost = _open_chunk_messages(data, offset)
-    assert len(lost) <= CHUNK
-    timing_id = next(cid for cid, sink in _channel_ids(session).items() if sink == "/timing")
-    tail = _message_cycles(lost, timing_id)
-    if tail:
-        assert tail[0] == cycles[-1] + 1
+    if opcode == 0x07:  # killed between two chunks, in or after the message indexes
+        # of the last one: no chunk was open, every message written is read
+        assert "open chunk" not in session.truncation_reason, session.truncation_reason
+    else:
+        # the writer's open chunk: its record header still holds the placeholder length
+        assert opcode == 0x06 and length == _PLACEHOLDER, (opcode, length)
+        # said in words, not as the placeholder's 18 446 744 073 709 551 615 bytes
+        assert "open chunk" in session.truncation_reason, session.truncation_reason
+        assert str(_PLACEHOLDER) not in session.truncation_reason
+        # what was lost is the open chunk: at most 64 KiB of message records, and it
+        # starts right where the complete chunks end
+        lost = _open_chunk_messages(data, offset)
+        assert len(lost) <= CHUNK
+        timing_id = next(cid for cid, sink in _channel_ids(session).items() if sink == "/timing")
+        tail = _message_cycles(lost, timing_id)
+        if tail:
+            assert tail[0] == cycles[-1] + 1
     # report: reads every complete chunk, says truncated, no verdict (exit 3)
     run = CliRunner().invoke(cli, ["report", "--no-plots", str(log)])
     assert run.exit_code == 3, run.output
