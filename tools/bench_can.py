@@ -194,7 +194,7 @@ def mac_rows(clock: Callable[[], float] = time.perf_counter) -> list[tuple[str, 
     """
     import hmac
 
-    from exo_hil.can.secoc import Sealer, Verifier
+    from exo_hil.can.secoc import Sealer, Verifier, keyed_hmac
 
     c = Codec.load("exo.dbc")
     key = bytes(range(32))
@@ -227,24 +227,36 @@ def mac_rows(clock: Callable[[], float] = time.perf_counter) -> list[tuple[str, 
     drives = per_call_us(verify, clock)
     msg = bytes(28)
     ks = bytes(32)
-    keyed = hmac.new(ks, digestmod="sha256")  # the key absorbed once, then copied
+    wrapper = hmac.new(ks, digestmod="sha256")  # the key absorbed once, then copied
+    keyed = keyed_hmac(ks)  # as secoc does: OpenSSL's HMAC object itself, copied
+
+    def hmac_one_shot() -> bytes:  # what secoc did before: the key hashed anew each time
+        return hmac.digest(ks, msg, "sha256")[:8]
+
+    def hmac_wrapper_copied() -> bytes:
+        h = wrapper.copy()
+        h.update(msg)
+        return h.digest()[:8]
 
     def hmac_copied() -> bytes:
         h = keyed.copy()
         h.update(msg)
         return h.digest()[:8]
 
-    def hmac_one_shot() -> bytes:  # as secoc does: one call into OpenSSL
-        return hmac.digest(ks, msg, "sha256")[:8]
-
-    copied_us = per_call_us(hmac_copied, clock)
     one_shot_us = per_call_us(hmac_one_shot, clock)
+    wrapper_us = per_call_us(hmac_wrapper_copied, clock)
+    copied_us = per_call_us(hmac_copied, clock)
     rows = [
-        ("HMAC-SHA256, one 28-byte MAC, keyed object copied", f"{copied_us:.2f}", "baseline"),
+        ("HMAC-SHA256 of 28 bytes, one-shot hmac.digest", f"{one_shot_us:.2f}", "baseline"),
         (
-            "HMAC-SHA256, one 28-byte MAC, one-shot (secoc)",
-            f"{one_shot_us:.2f}",
-            f"{copied_us / one_shot_us:.2f}x faster",
+            "HMAC-SHA256 of 28 bytes, hmac.HMAC copied",
+            f"{wrapper_us:.2f}",
+            f"{one_shot_us / wrapper_us:.2f}x faster",
+        ),
+        (
+            "HMAC-SHA256 of 28 bytes, OpenSSL copy (secoc)",
+            f"{copied_us:.2f}",
+            f"{one_shot_us / copied_us:.2f}x faster",
         ),
     ]
     try:

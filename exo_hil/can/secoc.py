@@ -42,6 +42,7 @@ import hmac
 import secrets
 import struct
 from collections.abc import Callable, Sequence
+from typing import Protocol, cast
 
 import can
 
@@ -56,6 +57,8 @@ __all__ = [
     "Authenticator",
     "Sealer",
     "Verifier",
+    "frame_mac",
+    "keyed_hmac",
     "settings_digest",
     "start_mac",
 ]
@@ -111,6 +114,33 @@ def start_mac(key: bytes, frame_id: int, challenge: int, body: bytes | bytearray
     return hmac.digest(key, msg, "sha256")[:8]
 
 
+def frame_mac(ks: bytes, frame_id: int, freshness: int, body: bytes | bytearray, n: int) -> bytes:
+    """The ``n``-byte MAC of a frame: ``HMAC-SHA256(Ks, id || F || body)[:n]``, the
+    definition that :class:`Authenticator` computes from a keyed copy."""
+    return hmac.digest(ks, _HEAD.pack(frame_id, freshness) + bytes(body), "sha256")[:n]
+
+
+class Keyed(Protocol):
+    """What an HMAC keyed once is to :class:`Authenticator`: copied, then fed."""
+
+    def copy(self) -> Keyed: ...
+    def update(self, data: bytes, /) -> None: ...
+    def digest(self) -> bytes: ...
+
+
+def keyed_hmac(ks: bytes) -> Keyed:
+    """An HMAC-SHA256 keyed with ``ks``, to be copied once a MAC.
+
+    Where OpenSSL backs :mod:`hmac` (CPython's builds), its C object itself: copying
+    it and one update cost 1.1 µs a MAC against 2.2 µs for a one-shot
+    :func:`hmac.digest` (which hashes the key's padded blocks anew each time) and
+    1.5 µs for a copy of the Python wrapper (``tools/bench_can.py``).
+    """
+    keyed = hmac.new(ks, digestmod="sha256")
+    inner = getattr(keyed, "_hmac", None)  # CPython's OpenSSL HMAC object (None without)
+    return cast(Keyed, inner if inner is not None else keyed)
+
+
 class Authenticator:
     """What both ends share: the installation key, the codec and its MAC layouts."""
 
@@ -128,18 +158,21 @@ class Authenticator:
         }
         self._crc = {fid: codec.crc_function(fid) for fid in self._spans}
         #: the session key the frame MACs are under (none yet: a zero key, which no
-        #: drive's session has)
+        #: drive's session has), and an HMAC keyed with it that each MAC copies
         self._ks = b"\0" * 32
+        self._keyed = keyed_hmac(self._ks)
         self.session_nonce: int | None = None
 
     def _use_session_key(self, ks: bytes) -> None:
         self._ks = ks
+        self._keyed = keyed_hmac(ks)
 
     def _mac(self, frame_id: int, freshness: int, data: bytes | bytearray) -> bytes:
+        """``HMAC-SHA256(Ks, id || F || payload)[:n]`` (:func:`frame_mac`, bit for bit)."""
         k, off, n = self._spans[frame_id]
-        # one-shot HMAC in OpenSSL (one C call): 2.5 us a MAC against 4.4 for a copy of
-        # a keyed HMAC object and two updates (tools/bench_can.py)
-        return hmac.digest(self._ks, _HEAD.pack(frame_id, freshness) + data[k:off], "sha256")[:n]
+        h = self._keyed.copy()  # the key's two padded blocks are hashed once a session
+        h.update(_HEAD.pack(frame_id, freshness) + data[k:off])
+        return h.digest()[:n]
 
     def start_mac_of(self, frame: can.Message, challenge: int) -> bytes:
         """The MAC ``frame`` (a SessionStart) must carry for ``challenge``."""

@@ -14,9 +14,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from exo_hil.can import errors as E
+from exo_hil.can import secoc
 from exo_hil.can.codec import Codec
 from exo_hil.can.messages import ControlWord, Sync, TorqueCommand, TorqueSetpoint
-from exo_hil.can.secoc import Sealer, Verifier, session_key, settings_digest
+from exo_hil.can.secoc import Sealer, Verifier, frame_mac, session_key, settings_digest
 from exo_hil.cli.main import cli
 from exo_hil.keys import KEY_ENV, KeyFileError, default_key_path, generate_key, load_key
 
@@ -52,6 +53,49 @@ def test_mac_is_truncated_hmac_sha256_over_id_freshness_and_payload() -> None:
     assert bytes(frame.data[24:32]) == want[:8]
     FD.check_frame(frame)  # the CRC covers the MAC
     assert FD.decode(frame) == FD.decode(frame)
+
+
+@pytest.mark.parametrize("backend", ["openssl", "python wrapper"])
+@settings(max_examples=150, deadline=None)
+@given(
+    nonce=st.integers(0, (1 << 64) - 1),
+    fid=st.sampled_from(sorted(FD.authenticated_ids)),
+    freshness=st.integers(0, (1 << 32) - 1),
+    seed=st.binary(min_size=64, max_size=64),
+)
+def test_property_frame_mac_is_its_definition(
+    backend: str, nonce: int, fid: int, freshness: int, seed: bytes
+) -> None:
+    """The MAC from a copy of the keyed HMAC (OpenSSL's C object, or the Python
+    wrapper where there is none) is ``HMAC-SHA256(Ks, id || F || body)[:n]``, and it
+    follows the session key."""
+    sealer = Sealer(FD, KEY, nonce_source=lambda n: nonce.to_bytes(n, "big"))
+    if backend == "python wrapper":
+
+        def use_wrapper(ks: bytes) -> None:
+            sealer._ks, sealer._keyed = ks, hmac.new(ks, digestmod="sha256")
+
+        sealer._use_session_key = use_wrapper  # type: ignore[method-assign]
+    ks = session_key(KEY, sealer.new_session())
+    k, off, n = FD.mac_span(fid)
+    data = bytearray(seed[: off + n])
+    got = sealer._mac(fid, freshness, data)
+    assert got == frame_mac(ks, fid, freshness, data[k:off], n)
+    want = hmac.digest(
+        ks, fid.to_bytes(2, "big") + freshness.to_bytes(4, "big") + data[k:off], "sha256"
+    )
+    assert got == want[:n]
+    assert sealer._mac(fid, freshness, data) == got  # the keyed original is left as it was
+
+
+def testkeyed_hmac_is_openssls_object_where_openssl_backs_hmac() -> None:
+    keyed = secoc.keyed_hmac(KEY)
+    openssl = getattr(hmac.new(KEY, digestmod="sha256"), "_hmac", None) is not None
+    assert isinstance(keyed, hmac.HMAC) is not openssl
+    copy = keyed.copy()
+    copy.update(b"abc")
+    assert copy.digest() == hmac.digest(KEY, b"abc", "sha256")
+    assert keyed.digest() == hmac.digest(KEY, b"", "sha256")  # the copy left it unkeyed by "abc"
 
 
 def test_fresh_frames_pass_once_replays_and_forgeries_fail_and_change_nothing() -> None:
