@@ -28,6 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="keep the output here")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--reuse", action="store_true", help="re-analyse the logs in --out")
+    parser.add_argument(
+        "--drives",
+        choices=("scalar", "bank"),
+        default="scalar",
+        help="the virtual drives as scalar drives (the reproduction's) or the compiled bank",
+    )
     args = parser.parse_args(argv)
 
     from exo_hil.reproduce.pipeline import reproduce
@@ -44,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             duration_s=args.duration,
             plots=not args.no_plots,
             reuse=args.reuse,
+            bank=args.drives == "bank",
         )
         total = time.perf_counter() - start
     load1 = os.getloadavg()

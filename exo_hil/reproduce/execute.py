@@ -77,11 +77,15 @@ def _reusable(spec: RunSpec, path: Path, result_path: Path) -> SessionResult | s
     return result
 
 
-def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
+def run_one(
+    spec: RunSpec, log_dir: Path, reuse: bool = False, *, bank: bool | None = None
+) -> RunOutcome:
     """Run the session of ``spec`` into ``log_dir/<key>.mcap`` and analyse its log.
 
     The session's result goes next to the log (``<key>.result.json``); with ``reuse``,
     a log and result of the same spec already there are analysed instead of rerun.
+    ``bank``: the drives as the compiled bank (True) or scalar drives (False; the same
+    frames, bit for bit), None: the session's own choice (scalar in lockstep).
     """
     from exo_hil.runtime.runner import RunOptions, run_session
 
@@ -96,7 +100,7 @@ def run_one(spec: RunSpec, log_dir: Path, reuse: bool = False) -> RunOutcome:
     else:
         # the result file goes last: a log without one is known to be unfinished
         result_path.unlink(missing_ok=True)
-        result = run_session(cfg, RunOptions(log_path=path, sim="inprocess"))
+        result = run_session(cfg, RunOptions(log_path=path, sim="inprocess", compiled_drives=bank))
         stored = {"spec": _spec_json(spec), "result": dataclasses.asdict(result)}
         result_path.write_text(json.dumps(stored, indent=1), encoding="utf-8")
     with gc_paused():

@@ -50,9 +50,11 @@ def expected_cost(spec: RunSpec) -> float:
     return cost
 
 
-def _run_task(spec: RunSpec, log_dir: Path, reuse: bool, fig_dir: Path | None) -> RunOutcome:
+def _run_task(
+    spec: RunSpec, log_dir: Path, reuse: bool, fig_dir: Path | None, bank: bool
+) -> RunOutcome:
     """One run (session and analysis), then its own figure when it has one."""
-    out = run_one(spec, log_dir, reuse)
+    out = run_one(spec, log_dir, reuse, bank=bank)
     if fig_dir is not None and spec.variant in _FIGURE_VARIANTS:
         ex = EXAMPLES[spec.example]
         ref = ex.figures.get(spec.controller)
@@ -177,6 +179,7 @@ def run_and_plot(
     jobs: int = 2,
     reuse: bool = False,
     on_done: Callable[[RunOutcome], None] | None = None,
+    bank: bool = False,
 ) -> tuple[list[RunOutcome], list[Path]]:
     """Every run of ``specs`` and (unless ``fig_dir`` is None) every figure; the
     outcomes in spec order, the figure paths sorted."""
@@ -187,7 +190,7 @@ def run_and_plot(
     try:
         pending: dict[concurrent.futures.Future[Any], str] = {}
         for spec in sorted(specs, key=expected_cost, reverse=True):
-            pending[pool.submit(_run_task, spec, log_dir, reuse, fig_dir)] = "run"
+            pending[pool.submit(_run_task, spec, log_dir, reuse, fig_dir, bank)] = "run"
         while pending:
             done, _ = concurrent.futures.wait(
                 pending, return_when=concurrent.futures.FIRST_COMPLETED
@@ -224,6 +227,7 @@ def reproduce(
     plots: bool = True,
     reuse: bool = False,
     on_done: Callable[[RunOutcome], None] | None = None,
+    bank: bool = False,
 ) -> dict[str, Any]:
     """Run the reproduction into ``out_dir``; return the ``report.json`` dict.
 
@@ -231,13 +235,16 @@ def reproduce(
     ``report.md``. ``duration_s`` shortens every run (tests; the paper's is 20 s).
     ``reuse``: analyse the logs of an earlier reproduction of the same runs in
     ``out_dir`` instead of running them again (new figures and reports, same sessions).
+    ``bank``: step the virtual drives as the compiled bank instead of scalar drives
+    (the same report, bit for bit; measured 2.7 % slower for the whole reproduction,
+    ``docs/performance.md``, so not the default).
     """
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     specs = plan_runs(examples, variants, duration_s=duration_s)
     fig_dir = out_dir / "figures" if plots else None
     outcomes, fig_paths = run_and_plot(
-        specs, out_dir / "logs", fig_dir, jobs=jobs, reuse=reuse, on_done=on_done
+        specs, out_dir / "logs", fig_dir, jobs=jobs, reuse=reuse, on_done=on_done, bank=bank
     )
     figs = [str(p.relative_to(out_dir)) for p in fig_paths]
     report = build_report(outcomes, wall_s=time.perf_counter() - start, jobs=jobs, figures=figs)

@@ -63,8 +63,8 @@ class RunOptions:
     live: tuple[str, int] | None = None  #: (host, port) of the live view; None: off
     #: ``sim="inprocess"``: the drives as the compiled bank (True), as scalar drives
     #: (False), or the exoskeleton's choice (None: scalar in lockstep). A process that
-    #: runs many sessions (a reproduction's or a sweep's worker) loads the bank once
-    #: and gains on every cycle (firmware_sim.bank.make_bank)
+    #: runs many sessions loads the bank once, but even so the whole reproduction ran
+    #: 2.7 % longer with it (docs/performance.md): lockstep steps the scalar drives
     compiled_drives: bool | None = None
 
 

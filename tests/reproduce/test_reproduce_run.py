@@ -12,6 +12,7 @@ from pathlib import Path
 from click.testing import CliRunner
 
 from exo_hil.cli.reproduce import command
+from exo_hil.report.analysis import analyze, read_for_analysis
 from exo_hil.reproduce.pipeline import reproduce
 
 
@@ -49,6 +50,49 @@ def test_short_reproduction_of_example2(tmp_path: Path) -> None:
     assert "payload_bound" in report
     figures = {Path(f).name for f in report["figures"]}
     assert {"ex2-mfacc-ideal.png", "ex2-asmc-ideal.png", "ideal_rms.png"} <= figures
+
+
+def _without_costs(value: object) -> object:
+    """A report with what depends on the machine or the folder taken out."""
+    if isinstance(value, dict):
+        return {
+            k: _without_costs(v)
+            for k, v in value.items()
+            if k not in {"log", "us_per_cycle"} and not k.endswith("wall_s")
+        }
+    if isinstance(value, list):
+        return [_without_costs(v) for v in value]
+    return value
+
+
+def test_the_compiled_drive_bank_reproduces_the_scalar_drives_bit_for_bit(
+    tmp_path: Path,
+) -> None:
+    """Stepped as the compiled bank, the reproduction's drives give the scalar drives'
+    report and, bit for bit, the same logged joint series, with the realistic drives
+    (rate limits, latency, torque quantisation and friction all act) and the ideal
+    ones. (The log holds what the frames carry: a bank whose torques are 1 % off
+    fails this; one off below the encoder's and the frames' resolution cannot.)"""
+    reports = [
+        reproduce(
+            [1],
+            tmp_path / name,
+            jobs=1,
+            variants=("realistic", "ideal"),
+            duration_s=0.3,
+            plots=False,
+            bank=bank,
+        )
+        for name, bank in (("bank", True), ("scalar", False))
+    ]
+    runs = [_without_costs(r["runs"]) for r in reports]
+    assert runs[0] == runs[1]
+    assert len(reports[0]["runs"]) == 6
+    for with_bank, scalar in zip(reports[0]["runs"], reports[1]["runs"], strict=True):
+        a, b = (analyze(read_for_analysis(r["log"])).series for r in (with_bank, scalar))
+        assert a is not None and b is not None and len(a.t_s) == 300
+        for name in ("q", "dq", "tau_applied", "u_cmd"):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
 
 
 def test_cli_writes_report_and_figures(tmp_path: Path) -> None:
