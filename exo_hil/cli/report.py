@@ -267,7 +267,7 @@ def command(logs: tuple[Path, ...], out_dir: Path | None, as_json: bool, no_plot
     --json, numbers without a value (no samples) are null.
     """
     with gc_paused():  # UnreadableLogError (exit 2) for a path that is not a session log
-        analyses = [analyze(read_for_analysis(p)) for p in logs]
+        analyses = [analyze(read_for_analysis(p), keep_frames=False) for p in logs]
     figures: list[Path] = []
     if not no_plots:
         figures = _plot(analyses, out_dir or logs[0].with_suffix(".report"), out_dir is not None)

@@ -214,6 +214,14 @@ def columns(log: SessionLog) -> CanColumns:
     return whole.result()
 
 
+def release(log: SessionLog) -> None:
+    """Let go of the columns :func:`columns` keeps for ``log`` (what was computed from
+    them stays). Of a log whose ``/can`` was streamed (:func:`reader`) they cannot be
+    read again: :func:`columns` then raises the log's ``ValueError`` for a streamed
+    topic; of any other log they are decoded anew."""
+    log.cache.pop(_KEY, None)
+
+
 def reader(log: SessionLog) -> Reader:
     """What :func:`~exo_hil.log.file.read_log` streams ``/can`` through."""
     return Reader(log)

@@ -356,14 +356,19 @@ def read_for_analysis(path: str | os.PathLike[str]) -> SessionLog:
     return read_log(path, readers=ANALYSIS_READERS)
 
 
-def analyze(log: SessionLog, *, keep_series: bool = True, timing: bool = True) -> Analysis:
+def analyze(
+    log: SessionLog, *, keep_series: bool = True, timing: bool = True, keep_frames: bool = True
+) -> Analysis:
     """Analyse one session log; ``timing``: its ``/timing`` too (:attr:`Analysis.timing`;
-    reading it costs ≈ 4 µs a cycle)."""
+    reading it costs ≈ 4 µs a cycle). ``keep_frames=False``: let go of the ``/can``
+    columns as soon as the frame audit has what it needs of them (for a caller that
+    asks ``log`` no more of its frames than that audit, cached: a long log's report
+    then peaks lower by about the columns, ``docs/log.md``)."""
     cfg = log_config(log)
     n = cfg.robot.n
     codec = log_codec(log, cfg)
     nodes = list(cfg.robot.node_ids)
-    frames = frame_audit(log, codec, nodes)
+    frames = frame_audit(log, codec, nodes, release=not keep_frames)
     audit = []
     limits = config_limits(cfg)
     for i, node in enumerate(nodes):

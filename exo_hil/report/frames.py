@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 from array import array
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -141,14 +141,21 @@ class FrameAudit:
 
 
 def frame_audit(
-    log: SessionLog, codec: Codec, nodes: list[int], *, batch: bool = True
+    log: SessionLog, codec: Codec, nodes: list[int], *, batch: bool = True, release: bool = False
 ) -> FrameAudit:
-    """:class:`FrameAudit` of ``log`` for ``nodes`` (cached per log)."""
+    """:class:`FrameAudit` of ``log`` for ``nodes`` (cached per log). ``release``: let
+    go of the ``/can`` columns (:func:`~exo_hil.log.can.release`) as soon as the
+    frames are decoded, before the audit's values are joined."""
     key = f"frame_audit {nodes} {'batch' if batch else 'frame by frame'}"
     cached = log.cache.get(key)
     if cached is not None:
         return cached  # type: ignore[no-any-return]
-    audit = _batch_audit(log, codec, nodes) if batch else _frame_by_frame_audit(log, codec, nodes)
+    if batch:
+        audit = _batch_audit(log, codec, nodes, release=release)
+    else:
+        audit = _frame_by_frame_audit(log, codec, nodes)
+    if release:
+        can_channel.release(log)
     log.cache[key] = audit
     return audit
 
@@ -213,6 +220,9 @@ def _frame_by_frame_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> Fr
     )
 
 
+_GONE = np.zeros(0)  # a joined piece's place
+
+
 class _Parts:
     """Per-node pieces (row numbers and values) gathered id by id, joined in log order."""
 
@@ -224,14 +234,26 @@ class _Parts:
         self.rows[i].append(rows)
         self.values[i].append(list(values))
 
-    def join(self, i: int, k: int, dtype: type) -> NDArray[Any]:
-        if not self.rows[i]:
-            return np.zeros(0, dtype=dtype)
-        order = np.argsort(np.concatenate(self.rows[i]), kind="stable")
-        return np.concatenate([v[k] for v in self.values[i]]).astype(dtype)[order]
+    def take(self, i: int, dtypes: Sequence[type]) -> list[NDArray[Any]]:
+        """Node ``i``'s values in log order, one array per ``dtypes`` entry; each piece
+        is let go once joined (a long log's audit then holds its values about once)."""
+        rows, values = self.rows[i], self.values[i]
+        self.rows[i], self.values[i] = [], []
+        if not rows:
+            return [np.zeros(0, dtype=d) for d in dtypes]
+        order = np.argsort(np.concatenate(rows), kind="stable")
+        out = []
+        for k, dtype in enumerate(dtypes):
+            joined: NDArray[Any] = np.concatenate([v[k] for v in values]).astype(dtype, copy=False)
+            for v in values:
+                v[k] = _GONE
+            out.append(joined[order])
+        return out
 
 
-def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
+def _batch_audit(
+    log: SessionLog, codec: Codec, nodes: list[int], *, release: bool = False
+) -> FrameAudit:
     frames = can_channel.columns(log)
     total = frames.count
     if total == 0:
@@ -286,20 +308,29 @@ def _batch_audit(log: SessionLog, codec: Codec, nodes: list[int]) -> FrameAudit:
                 v["Velocity"][got],
                 v["State"][got],
             )
+    invalid = int(np.count_nonzero(~valid))
+    if release:  # the columns go before the values are joined: a long log's peak
+        can_channel.release(log)
+        del frames, t_ns, ids, is_ext, is_fd, lengths, valid, plain, is_rx
     n = len(nodes)
+    commanded, control = zip(*(cmd.take(i, (np.float64, np.int64)) for i in range(n)), strict=True)
+    kinds = (np.float64, np.int64, np.float64, np.float64, np.int64)
+    applied, applied_t, position, velocity, state = zip(
+        *(status.take(i, kinds) for i in range(n)), strict=True
+    )
     return FrameAudit(
         frames=total,
         undecodable=total - decoded,
         commands=n_cmd,
         statuses=n_status,
-        commanded=[cmd.join(i, 0, np.float64) for i in range(n)],
-        control=[cmd.join(i, 1, np.int64) for i in range(n)],
-        applied=[status.join(i, 0, np.float64) for i in range(n)],
-        applied_t_ns=[status.join(i, 1, np.int64) for i in range(n)],
-        invalid=int(np.count_nonzero(~valid)),
-        position=[status.join(i, 2, np.float64) for i in range(n)],
-        velocity=[status.join(i, 3, np.float64) for i in range(n)],
-        state=[status.join(i, 4, np.int64) for i in range(n)],
+        commanded=list(commanded),
+        control=list(control),
+        applied=list(applied),
+        applied_t_ns=list(applied_t),
+        invalid=invalid,
+        position=list(position),
+        velocity=list(velocity),
+        state=list(state),
     )
 
 

@@ -19,7 +19,15 @@ from exo_hil.log import controller as controller_channel
 from exo_hil.log import joints as joints_channel
 from exo_hil.log.file import SessionLog, read_log
 from exo_hil.log.messages import Messages
-from exo_hil.report.analysis import ANALYSIS_READERS, Analysis, analyze, read_for_analysis
+from exo_hil.report.analysis import (
+    ANALYSIS_READERS,
+    Analysis,
+    analyze,
+    log_codec,
+    log_config,
+    read_for_analysis,
+)
+from exo_hil.report.frames import frame_audit
 from exo_hil.runtime.session import SessionResult
 
 pairs = st.lists(st.tuples(st.integers(0, 2**64 - 1), st.binary(max_size=12)), max_size=40)
@@ -132,6 +140,28 @@ def test_a_streamed_log_gives_the_analysis_of_a_kept_one(
         assert streamed.first(topic) == kept.first(topic) == kept.raw(topic)[0], topic
     assert _facts(analyze(streamed)) == _facts(analyze(kept))
     assert streamed.undecodable == kept.undecodable
+
+
+@pytest.mark.parametrize("which", ["complete", "cut", "corrupt"])
+def test_an_analysis_that_lets_go_of_the_frames_is_the_same(
+    logs: dict[str, Path], which: str
+) -> None:
+    """``analyze(keep_frames=False)`` (the report's) frees the ``/can`` columns once the
+    frame audit has them, and finds what the analysis of a kept log finds."""
+    kept = read_log(logs[which])
+    want = _facts(analyze(kept))
+    streamed = read_for_analysis(logs[which])
+    assert _facts(analyze(streamed, keep_frames=False)) == want
+    assert "can_columns" not in streamed.cache
+    with pytest.raises(ValueError, match="/can: its messages were decoded as the log"):
+        can_channel.columns(streamed)  # a streamed log cannot give them again
+    # nor does the audit ask for them again: it is kept, for the reproduction's metrics
+    again = frame_audit(streamed, log_codec(streamed, log_config(streamed)), [1, 2, 3, 4, 5])
+    assert again.commands == streamed.cache[f"frame_audit {[1, 2, 3, 4, 5]} batch"].commands
+    # a log that keeps its messages decodes the columns anew
+    other = read_log(logs[which])
+    assert _facts(analyze(other, keep_frames=False)) == want
+    assert can_channel.columns(other).count == can_channel.columns(kept).count
 
 
 def test_the_report_reads_its_largest_topics_as_it_goes(logs: dict[str, Path]) -> None:
