@@ -15,9 +15,13 @@ peak resident memory is its own (``ru_maxrss`` of the child):
   :func:`~exo_hil.report.analysis.analyze` decodes them (the report before
   streaming);
 - ``streamed``: :func:`~exo_hil.report.analysis.read_for_analysis` decodes the
-  largest topics as the file is read and keeps their columns only (the report now).
+  largest topics as the file is read and keeps their columns only (what
+  ``exo-hil reproduce`` and the conformance scenarios read with);
+- ``report``: :func:`~exo_hil.report.analysis.read_for_report` also audits the
+  ``/can`` frames as they are read and keeps no columns of them, and
+  ``analyze(keep_frames=False)`` (what ``exo-hil report`` does).
 
-The two analyses must agree (the verdict, the counts, the RMS and the audit, to the
+The analyses must agree (the verdict, the counts, the RMS and the audit, to the
 bit); the script exits 1 if they do not. A benchmark, not a test: it asserts
 nothing about time or memory.
 """
@@ -34,19 +38,20 @@ import time
 from pathlib import Path
 from typing import Any
 
-VARIANTS = ("kept", "streamed")
+VARIANTS = ("kept", "streamed", "report")
 
 
 def _child(variant: str, path: Path) -> None:
     """Analyse ``path`` one way; print what it found and what it cost, as JSON."""
     from exo_hil.log.file import read_log
-    from exo_hil.report.analysis import analyze, gc_paused, read_for_analysis
+    from exo_hil.report.analysis import analyze, gc_paused, read_for_analysis, read_for_report
 
     t0 = time.perf_counter()
     with gc_paused():  # as exo-hil report does
-        log = read_log(path) if variant == "kept" else read_for_analysis(path)
+        read = {"kept": read_log, "streamed": read_for_analysis, "report": read_for_report}
+        log = read[variant](path)
         read_s = time.perf_counter() - t0
-        analysis = analyze(log)
+        analysis = analyze(log, keep_frames=variant != "report")
     wall_s = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     found = {
@@ -80,22 +85,26 @@ def _run(variant: str, path: Path) -> dict[str, Any]:
 
 
 def bench(path: Path) -> bool:
-    """Print the rows for one log; whether the two analyses agree."""
+    """Print the rows for one log; whether the analyses agree."""
     print(f"{path}  ({path.stat().st_size / 1e6:.1f} MB)")
     rows = {v: _run(v, path) for v in VARIANTS}
     print(f"  {'variant':<10} {'peak MB':>9} {'read s':>8} {'analysis s':>11}")
     for v, r in rows.items():
         print(f"  {v:<10} {r['peak_mb']:>9.0f} {r['read_s']:>8.2f} {r['wall_s']:>11.2f}")
-    kept, streamed = rows["kept"], rows["streamed"]
-    print(
-        f"  streamed/kept: peak {streamed['peak_mb'] / kept['peak_mb']:.2f}x, "
-        f"time {streamed['wall_s'] / kept['wall_s']:.2f}x"
-    )
-    same = bool(kept["found"] == streamed["found"])
+    kept = rows["kept"]
+    for v in VARIANTS[1:]:
+        r = rows[v]
+        print(
+            f"  {v}/kept: peak {r['peak_mb'] / kept['peak_mb']:.2f}x, "
+            f"time {r['wall_s'] / kept['wall_s']:.2f}x"
+        )
+    differ = [v for v in VARIANTS[1:] if rows[v]["found"] != kept["found"]]
+    same = not differ
     print(
         "  the analyses agree"
         if same
-        else "  THE ANALYSES DIFFER: " + json.dumps([kept["found"], streamed["found"]])[:2000]
+        else "  THE ANALYSES DIFFER: "
+        + json.dumps({v: rows[v]["found"] for v in ("kept", *differ)})[:2000]
     )
     return same
 

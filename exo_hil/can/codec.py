@@ -188,6 +188,11 @@ class Codec:
         return spec.slots if spec is not None else ()
 
     @property
+    def frame_ids(self) -> tuple[int, ...]:
+        """Ids of every message of the DBC, ascending."""
+        return tuple(sorted(self._by_id))
+
+    @property
     def drive_frame_ids(self) -> frozenset[int]:
         """Ids of the frames the drives send (status, heartbeat, emergency, parameter
         response): every DBC message that ``Master`` does not send."""

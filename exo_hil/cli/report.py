@@ -11,7 +11,7 @@ from exo_hil.cli.options import HELP, ShownDefault
 from exo_hil.cli.table import NO_DATA, Column, chatter_warnings, describe_bus, num, pick, render
 from exo_hil.errors import AuditFailure, NoVerdictError, UsageError
 from exo_hil.output import strict_json
-from exo_hil.report.analysis import Analysis, analyze, gc_paused, read_for_analysis
+from exo_hil.report.analysis import Analysis, analyze, gc_paused, read_for_report
 from exo_hil.report.timing import describe as describe_timing
 
 #: exit code of a report whose audit of some log finds a limit violation
@@ -267,7 +267,7 @@ def command(logs: tuple[Path, ...], out_dir: Path | None, as_json: bool, no_plot
     --json, numbers without a value (no samples) are null.
     """
     with gc_paused():  # UnreadableLogError (exit 2) for a path that is not a session log
-        analyses = [analyze(read_for_analysis(p), keep_frames=False) for p in logs]
+        analyses = [analyze(read_for_report(p), keep_frames=False) for p in logs]
     figures: list[Path] = []
     if not no_plots:
         figures = _plot(analyses, out_dir or logs[0].with_suffix(".report"), out_dir is not None)

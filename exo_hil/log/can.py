@@ -243,6 +243,13 @@ class Reader:
         """Decode one batch of ``/can`` messages."""
         self.parts.append(_columns(self.log, messages, count=self.count))
 
+    def take(self) -> CanColumns:
+        """The columns of the batches fed since the last :meth:`take`, let go of here
+        (a reader that reduces each batch as it comes keeps none of them)."""
+        out = self.result()
+        self.parts = []
+        return out
+
     def result(self) -> CanColumns:
         """The columns of every batch fed."""
         if len(self.parts) == 1:

@@ -35,9 +35,10 @@ from exo_hil.log import events as events_channel
 from exo_hil.log import joints as joints_channel
 from exo_hil.log import timing as timing_channel
 from exo_hil.log.file import SessionLog, TopicReader, read_log
+from exo_hil.log.messages import Packed
 from exo_hil.metrics import Chatter, chatter, rms_error
 from exo_hil.profiles import status_lsb
-from exo_hil.report.frames import frame_audit
+from exo_hil.report.frames import BatchDecode, audit_key, frame_audit
 from exo_hil.report.series import Series, psi_entry, read_series
 from exo_hil.report.timing import CycleTiming, cycle_timing
 from exo_hil.runtime.monitor import range_checked
@@ -354,6 +355,73 @@ def read_for_analysis(path: str | os.PathLike[str]) -> SessionLog:
     :func:`~exo_hil.report.series.read_series`): its largest topics are decoded as
     the file is read, and their messages not kept (``docs/log.md``, Memory)."""
     return read_log(path, readers=ANALYSIS_READERS)
+
+
+class AuditReader:
+    """The ``/can`` reader of :func:`read_for_report`: each batch's frames go through
+    the frame audit's decoding (:class:`~exo_hil.report.frames.BatchDecode`) as the
+    log is read, and only what the audit keeps of them stays, not their columns.
+
+    It decides at its first batch, from the configuration and the DBC the log carries
+    (written before its first frame): a log without them, a drive profile's (its frames
+    are audited one by one), or a DBC with a message the batch decoder does not take
+    keeps its columns as :func:`read_for_analysis` does. The audit is the same either
+    way, bit for bit (``tests/log/test_streamed_read.py``)."""
+
+    def __init__(self, log: SessionLog) -> None:
+        self.log = log
+        self.columns = can_channel.reader(log)
+        self.decode: BatchDecode | None = None
+        self.nodes: list[int] = []
+        self.started = False
+
+    def _start(self) -> None:
+        self.started = True
+        try:
+            cfg = log_config(self.log)
+            codec = log_codec(self.log, cfg)
+        except Exception:  # the analysis says what is wrong with the log
+            return
+        if not isinstance(codec, Codec):  # a drive profile's codec: frame by frame
+            return
+        for fid in codec.frame_ids:
+            try:
+                codec.column_decoder(fid)
+            except ValueError:  # a layout the batch decoder does not take
+                return
+        self.nodes = list(cfg.robot.node_ids)
+        self.decode = BatchDecode(codec, self.nodes)
+
+    def feed(self, messages: Packed) -> None:
+        """Decode one batch of ``/can`` messages, and audit its frames."""
+        if not self.started:
+            self._start()
+        self.columns.feed(messages)
+        if self.decode is not None and not self.decode.add(self.columns.take()):
+            raise RuntimeError("a /can frame id the batch decoder does not take")  # checked
+
+    def finish(self) -> None:
+        """Keep the frame audit where :func:`analyze` finds it (or the columns)."""
+        if self.decode is None or self.decode.total == 0:
+            self.columns.finish()  # (no frame: the empty columns, audited as before)
+            return
+        self.log.cache[audit_key(self.nodes)] = self.decode.result()
+
+
+#: :data:`ANALYSIS_READERS` with ``/can`` audited as it is read (:class:`AuditReader`)
+REPORT_READERS: dict[str, Callable[[SessionLog], TopicReader]] = {
+    **ANALYSIS_READERS,
+    can_channel.TOPIC: AuditReader,
+}
+
+
+def read_for_report(path: str | os.PathLike[str]) -> SessionLog:
+    """The session log at ``path``, read for ``exo-hil report``'s :func:`analyze`: as
+    :func:`read_for_analysis`, and the ``/can`` frames audited as they are read, their
+    columns not kept. Of such a log :func:`analyze` reads the frames' audit only;
+    :func:`~exo_hil.log.can.columns` of it is a ``ValueError`` (``docs/log.md``,
+    Memory)."""
+    return read_log(path, readers=REPORT_READERS)
 
 
 def analyze(

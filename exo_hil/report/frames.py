@@ -146,7 +146,7 @@ def frame_audit(
     """:class:`FrameAudit` of ``log`` for ``nodes`` (cached per log). ``release``: let
     go of the ``/can`` columns (:func:`~exo_hil.log.can.release`) as soon as the
     frames are decoded, before the audit's values are joined."""
-    key = f"frame_audit {nodes} {'batch' if batch else 'frame by frame'}"
+    key = audit_key(nodes, batch=batch)
     cached = log.cache.get(key)
     if cached is not None:
         return cached  # type: ignore[no-any-return]
@@ -251,92 +251,118 @@ class _Parts:
         return out
 
 
+class BatchDecode:
+    """The batch audit's decoding, one block of ``/can`` columns at a time: the whole
+    log's at once, or a log's batches in order as it is read
+    (:class:`~exo_hil.report.analysis.AuditReader`). Each node's values keep their
+    row numbers in the log, so the audit is the same however the log was cut into
+    blocks."""
+
+    def __init__(self, codec: Codec, nodes: list[int]) -> None:
+        self.codec = codec
+        self.index = {node: i for i, node in enumerate(nodes)}
+        self.cmd, self.status = _Parts(len(nodes)), _Parts(len(nodes))
+        self.decoders: dict[int, Any] = {}  # frame id -> its batch decoder, None: no id
+        self.total = self.decoded = self.invalid = self.n_cmd = self.n_status = 0
+
+    def add(self, frames: can_channel.CanColumns) -> bool:
+        """Decode ``frames``, the log's next rows; False (nothing of them added): a
+        frame id whose layout the batch decoder does not take (decode frame by frame)."""
+        ids, lengths, is_fd, is_rx = frames.ident, frames.length, frames.fd, frames.rx
+        # records that are not CAN frames (frame_problem, vectorised) never decode, nor
+        # do error and extended-id frames (an exo-hil DBC has 11-bit ids only)
+        valid = valid_mask(frames)
+        plain = valid & ~(frames.extended | frames.error)
+        present = np.unique(ids[plain]).tolist()
+        for fid in present:
+            if fid not in self.decoders:
+                try:
+                    self.decoders[fid] = self.codec.column_decoder(fid)
+                except FrameError:  # an id the DBC does not define: none of it decodes
+                    self.decoders[fid] = None
+                except ValueError:  # a layout the batch decoder does not take
+                    return False
+        first = self.total
+        for fid in present:
+            decoder = self.decoders[fid]
+            if decoder is None:
+                continue
+            rows = np.flatnonzero((ids == fid) & plain)
+            cols = decoder.decode_padded(frames.payload[rows], lengths[rows], is_fd[rows])
+            self.decoded += cols.count
+            ok_rows = rows[cols.ok]
+            spec, values = decoder.spec, cols.values
+            if spec.kind == "TorqueCommand":
+                tx = ~is_rx[ok_rows]
+                self.n_cmd += int(np.count_nonzero(tx))
+                at = ok_rows[tx] + first
+                for node, tkey, ckey in spec.slot_keys:
+                    if node in self.index:
+                        self.cmd.add(self.index[node], at, values[tkey][tx], values[ckey][tx])
+            elif spec.kind == "DriveStatus" and spec.node in self.index:
+                got = is_rx[ok_rows]
+                self.n_status += int(np.count_nonzero(got))
+                rows_got = ok_rows[got]
+                self.status.add(
+                    self.index[spec.node],
+                    rows_got + first,
+                    values["Torque"][got],
+                    frames.t_ns[rows_got],
+                    values["Position"][got],
+                    values["Velocity"][got],
+                    values["State"][got],
+                )
+        self.total += frames.count
+        self.invalid += int(np.count_nonzero(~valid))
+        return True
+
+    def result(self) -> FrameAudit:
+        """The audit of every block added (each node's values joined in log order)."""
+        n = len(self.index)
+        cmd = [self.cmd.take(i, (np.float64, np.int64)) for i in range(n)]
+        kinds = (np.float64, np.int64, np.float64, np.float64, np.int64)
+        status = [self.status.take(i, kinds) for i in range(n)]
+        return FrameAudit(
+            frames=self.total,
+            undecodable=self.total - self.decoded,
+            commands=self.n_cmd,
+            statuses=self.n_status,
+            commanded=[c[0] for c in cmd],
+            control=[c[1] for c in cmd],
+            applied=[s[0] for s in status],
+            applied_t_ns=[s[1] for s in status],
+            invalid=self.invalid,
+            position=[s[2] for s in status],
+            velocity=[s[3] for s in status],
+            state=[s[4] for s in status],
+        )
+
+
 def _batch_audit(
     log: SessionLog, codec: Codec, nodes: list[int], *, release: bool = False
 ) -> FrameAudit:
     frames = can_channel.columns(log)
-    total = frames.count
-    if total == 0:
+    if frames.count == 0:
         return _frame_by_frame_audit(log, codec, nodes)
-    t_ns, ids, is_ext, is_fd, lengths = (
-        frames.t_ns,
-        frames.ident,
-        frames.extended,
-        frames.fd,
-        frames.length,
-    )
-    # records that are not CAN frames (frame_problem, vectorised) never decode, nor do
-    # error and extended-id frames (an exo-hil DBC has 11-bit ids only)
-    valid = valid_mask(frames)
-    plain = valid & ~(is_ext | frames.error)
-    decoders = {}
-    for fid in np.unique(ids[plain]).tolist():
-        try:
-            decoders[fid] = codec.column_decoder(fid)
-        except FrameError:  # an id the DBC does not define: none of its frames decodes
-            continue
-        except ValueError:  # a layout the batch decoder does not take
-            return _frame_by_frame_audit(log, codec, nodes)
-    is_rx = frames.rx
-    index = {node: i for i, node in enumerate(nodes)}
-    cmd, status = _Parts(len(nodes)), _Parts(len(nodes))
-    decoded = n_cmd = n_status = 0
-    for fid, decoder in decoders.items():
-        rows = np.flatnonzero((ids == fid) & plain)
-        cols = decoder.decode_padded(frames.payload[rows], lengths[rows], is_fd[rows])
-        decoded += cols.count
-        ok_rows = rows[cols.ok]
-        spec = decoder.spec
-        if spec.kind == "TorqueCommand":
-            tx = ~is_rx[ok_rows]
-            n_cmd += int(np.count_nonzero(tx))
-            for node, tkey, ckey in spec.slot_keys:
-                if node in index:
-                    values = cols.values
-                    cmd.add(index[node], ok_rows[tx], values[tkey][tx], values[ckey][tx])
-        elif spec.kind == "DriveStatus" and spec.node in index:
-            got = is_rx[ok_rows]
-            n_status += int(np.count_nonzero(got))
-            rows_got = ok_rows[got]
-            v = cols.values
-            status.add(
-                index[spec.node],
-                rows_got,
-                v["Torque"][got],
-                t_ns[rows_got],
-                v["Position"][got],
-                v["Velocity"][got],
-                v["State"][got],
-            )
-    invalid = int(np.count_nonzero(~valid))
+    decode = BatchDecode(codec, nodes)
+    if not decode.add(frames):
+        return _frame_by_frame_audit(log, codec, nodes)
     if release:  # the columns go before the values are joined: a long log's peak
         can_channel.release(log)
-        del frames, t_ns, ids, is_ext, is_fd, lengths, valid, plain, is_rx
-    n = len(nodes)
-    commanded, control = zip(*(cmd.take(i, (np.float64, np.int64)) for i in range(n)), strict=True)
-    kinds = (np.float64, np.int64, np.float64, np.float64, np.int64)
-    applied, applied_t, position, velocity, state = zip(
-        *(status.take(i, kinds) for i in range(n)), strict=True
-    )
-    return FrameAudit(
-        frames=total,
-        undecodable=total - decoded,
-        commands=n_cmd,
-        statuses=n_status,
-        commanded=list(commanded),
-        control=list(control),
-        applied=list(applied),
-        applied_t_ns=list(applied_t),
-        invalid=invalid,
-        position=list(position),
-        velocity=list(velocity),
-        state=list(state),
-    )
+        del frames
+    return decode.result()
+
+
+def audit_key(nodes: list[int], *, batch: bool = True) -> str:
+    """Where :func:`frame_audit` keeps the audit of ``nodes`` in ``log.cache``."""
+    return f"frame_audit {nodes} {'batch' if batch else 'frame by frame'}"
 
 
 __all__ = [
+    "BatchDecode",
     "CanFields",
     "FrameAudit",
+    "audit_key",
     "can_fields",
     "frame_audit",
     "frame_problem",

@@ -5,6 +5,8 @@ messages is the list of ``(time, payload)`` pairs it replaces."""
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import struct
 from pathlib import Path
 from typing import Any
@@ -14,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from exo_hil.errors import UnreadableLogError
 from exo_hil.log import can as can_channel
 from exo_hil.log import controller as controller_channel
 from exo_hil.log import joints as joints_channel
@@ -21,13 +24,14 @@ from exo_hil.log.file import SessionLog, read_log
 from exo_hil.log.messages import Messages
 from exo_hil.report.analysis import (
     ANALYSIS_READERS,
+    REPORT_READERS,
     Analysis,
     analyze,
     log_codec,
     log_config,
     read_for_analysis,
 )
-from exo_hil.report.frames import frame_audit
+from exo_hil.report.frames import BatchDecode, audit_key, frame_audit
 from exo_hil.runtime.session import SessionResult
 
 pairs = st.lists(st.tuples(st.integers(0, 2**64 - 1), st.binary(max_size=12)), max_size=40)
@@ -162,6 +166,78 @@ def test_an_analysis_that_lets_go_of_the_frames_is_the_same(
     other = read_log(logs[which])
     assert _facts(analyze(other, keep_frames=False)) == want
     assert can_channel.columns(other).count == can_channel.columns(kept).count
+
+
+@pytest.mark.parametrize("which", ["complete", "cut", "corrupt"])
+@pytest.mark.parametrize("batch_bytes", [1, 1 << 14, 32 << 20])
+def test_a_log_audited_as_it_is_read_gives_the_analysis_of_a_kept_one(
+    logs: dict[str, Path], which: str, batch_bytes: int
+) -> None:
+    """The report's read (``read_for_report``): the ``/can`` frames go through the
+    audit's decoding batch by batch and their columns are not kept; the analysis is the
+    kept log's, bit for bit, however the frames were batched."""
+    want = _facts(analyze(read_log(logs[which])))
+    log = read_log(logs[which], readers=REPORT_READERS, batch_bytes=batch_bytes)
+    assert "can_columns" not in log.cache and audit_key([1, 2, 3, 4, 5]) in log.cache
+    assert _facts(analyze(log, keep_frames=False)) == want
+    with pytest.raises(ValueError, match="/can: its messages were decoded as the log"):
+        can_channel.columns(log)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    cuts=st.lists(st.integers(0, 1 << 30), max_size=6),
+    broken=st.lists(st.tuples(st.integers(0, 1 << 30), st.sampled_from(["id", "length"]))),
+)
+def test_property_the_batch_audit_of_blocks_is_the_audit_of_the_whole(
+    logs: dict[str, Path], cuts: list[int], broken: list[tuple[int, str]]
+) -> None:
+    """:class:`BatchDecode` over the log's frames cut into blocks anywhere, some of them
+    not CAN frames at all (an id past 11 bits, a 13-byte payload), is its audit of
+    them whole: the row numbers, counts and invalid frames carry across blocks."""
+    kept = read_log(logs["complete"])
+    whole = can_channel.columns(kept)
+    fields = [f.name for f in dataclasses.fields(whole)]
+    cols = {name: getattr(whole, name).copy() for name in fields}
+    for at, how in broken:
+        row = at % whole.count
+        if how == "id":
+            cols["ident"][row] = 1 << 11
+        else:
+            cols["length"][row] = 13
+    frames = can_channel.CanColumns(**cols)
+    codec = log_codec(kept, log_config(kept))
+    nodes = [1, 2, 3, 4, 5]
+    one = BatchDecode(codec, nodes)
+    assert one.add(frames)
+    blocks = BatchDecode(codec, nodes)
+    edges = sorted({0, frames.count, *(c % frames.count for c in cuts)})
+    for lo, hi in itertools.pairwise(edges):
+        assert blocks.add(can_channel.CanColumns(**{n: cols[n][lo:hi] for n in fields}))
+    want, got = one.result(), blocks.result()
+    assert got.invalid == want.invalid >= len({at % whole.count for at, _ in broken})
+    assert repr(_bits_of(got)) == repr(_bits_of(want))
+
+
+def _bits_of(audit: Any) -> Any:
+    return {
+        k: [v.tobytes() for v in x] if isinstance(x, list) else x for k, x in vars(audit).items()
+    }
+
+
+def test_a_log_without_its_config_keeps_the_frames_for_the_analysis(
+    logs: dict[str, Path], tmp_path: Path
+) -> None:
+    """The audit reader decides at its first frames: with no config recorded before
+    them it keeps the columns, and the analysis says what is missing, as before."""
+    kept = read_log(logs["complete"])
+    bare = SessionLog(path=tmp_path / "bare.mcap")
+    reader = REPORT_READERS[can_channel.TOPIC](bare)
+    reader.feed(kept.packed(can_channel.TOPIC))
+    reader.finish()
+    assert can_channel.columns(bare).count == can_channel.columns(kept).count > 0
+    with pytest.raises(UnreadableLogError, match="carries no configuration"):
+        analyze(bare)
 
 
 def test_the_report_reads_its_largest_topics_as_it_goes(logs: dict[str, Path]) -> None:

@@ -203,3 +203,9 @@ def test_inprocess_session_and_its_audit(profile: str, tmp_path: Path) -> None:
     assert analysis.verdict == "PASS" and analysis.violations == 0
     assert analysis.commands >= 5 * 100  # one command frame per joint and cycle
     assert analysis.statuses >= 5 * 100
+    # the report's read keeps a profile's frames (audited one by one): the same audit
+    from exo_hil.report.analysis import read_for_report
+
+    reported = analyze(read_for_report(log), keep_frames=False)
+    assert [repr(vars(j)) for j in reported.audit] == [repr(vars(j)) for j in analysis.audit]
+    assert (reported.commands, reported.statuses) == (analysis.commands, analysis.statuses)
