@@ -286,6 +286,38 @@ def mac_rows(clock: Callable[[], float] = time.perf_counter) -> list[tuple[str, 
     return rows
 
 
+def received_rows(clock: Callable[[], float] = time.perf_counter) -> tuple[float, float]:
+    """(keyword constructor, :func:`~exo_hil.can.vbus.client.received`) µs per frame:
+    how the receiving side of ``exovcan`` makes a ``can.Message`` of a ring entry (a
+    24-byte CAN FD status)."""
+    from exo_hil.can.vbus.client import received
+    from exo_hil.can.vbus.protocol import F_BRS, F_ERR, F_ESI, F_EXT, F_FD, F_RTR
+
+    flags, data = F_FD | F_BRS, bytes(range(24))
+
+    def keywords() -> can.Message:
+        return can.Message(
+            timestamp=1.0,
+            arbitration_id=0x181,
+            is_extended_id=bool(flags & F_EXT),
+            is_remote_frame=bool(flags & F_RTR),
+            is_error_frame=bool(flags & F_ERR),
+            is_fd=bool(flags & F_FD),
+            bitrate_switch=bool(flags & F_BRS),
+            error_state_indicator=bool(flags & F_ESI),
+            dlc=14,
+            data=data,
+            channel="vcan0",
+            is_rx=True,
+            check=False,
+        )
+
+    def fast() -> can.Message:
+        return received(flags, 0x181, 14, 1.0, data, "vcan0", True)
+
+    return per_call_us(keywords, clock), per_call_us(fast, clock)
+
+
 def round_trip(channel: str, n: int) -> tuple[float, float, int]:
     echo = subprocess.Popen(
         [sys.executable, "-c", ECHO, channel],
@@ -407,6 +439,14 @@ def main() -> None:
         print(f"{'MAC per control cycle, 5 joints (µs)':<48} {'value':>12}  target")
         for name, value, target in mrows:
             print(f"{name:<48} {value:>12}  {target}")
+        print()
+        kw_us, fast_us = received_rows(time.process_time if args.cpu_time else time.perf_counter)
+        print(f"{'a ring frame to can.Message (µs per frame)':<48} {'value':>12}")
+        print(f"{'can.Message(...) with its keywords':<48} {kw_us:>12.2f}  baseline")
+        print(
+            f"{'exovcan received() (slots set)':<48} {fast_us:>12.2f}  "
+            f"{kw_us / fast_us:.2f}x faster"
+        )
         print()
         if args.codec_only:
             return

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from exo_hil.can import open_bus, vbus
 from exo_hil.can.busload import frame_time_s
@@ -556,3 +558,42 @@ def test_a_dead_broker_fails_the_bus_at_its_next_wait(vdir: Path) -> None:
     finally:
         a.shutdown()
         b.shutdown()
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    flags=st.integers(0, 127),
+    arb=st.integers(0, (1 << 29) - 1),
+    dlc=st.integers(0, 15),
+    ts=st.floats(allow_nan=False, allow_infinity=False),
+    data=st.binary(max_size=64),
+    channel=st.text(max_size=12),
+    is_rx=st.booleans(),
+)
+def test_property_a_received_frame_is_python_cans_message_slot_for_slot(
+    flags: int, arb: int, dlc: int, ts: float, data: bytes, channel: str, is_rx: bool
+) -> None:
+    """The ring's frames become ``can.Message`` without its keyword call: every slot
+    python-can has (a new one in an upgrade fails this) holds what its constructor sets."""
+    from exo_hil.can.vbus.client import received
+    from exo_hil.can.vbus.protocol import F_BRS, F_ERR, F_ESI, F_EXT, F_FD, F_RTR
+
+    want = can.Message(
+        timestamp=ts,
+        arbitration_id=arb,
+        is_extended_id=bool(flags & F_EXT),
+        is_remote_frame=bool(flags & F_RTR),
+        is_error_frame=bool(flags & F_ERR),
+        is_fd=bool(flags & F_FD),
+        bitrate_switch=bool(flags & F_BRS),
+        error_state_indicator=bool(flags & F_ESI),
+        dlc=dlc,
+        data=data,
+        channel=channel,
+        is_rx=is_rx,
+        check=False,
+    )
+    got = received(flags, arb, dlc, ts, data, channel, is_rx)
+    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
+    assert {s: getattr(got, s) for s in slots} == {s: getattr(want, s) for s in slots}
+    assert type(got.data) is bytearray

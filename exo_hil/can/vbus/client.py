@@ -34,6 +34,33 @@ _log = logging.getLogger(__name__)
 _fifo_ids = itertools.count()
 
 
+def received(
+    flags: int, arb: int, dlc: int, ts: float, data: bytes, channel: str, is_rx: bool
+) -> can.Message:
+    """The ``can.Message`` of a frame read from the ring: what ``can.Message(timestamp=ts,
+    arbitration_id=arb, …, dlc=dlc, data=data, channel=channel, is_rx=is_rx,
+    check=False)`` makes, slot for slot, without its keyword call (0.4 against 1.2 µs
+    a frame; ``tests/can/test_can_vbus.py`` holds the two equal)."""
+    msg = _new_message(_Message)
+    msg.timestamp = ts
+    msg.arbitration_id = arb
+    msg.is_extended_id = bool(flags & F_EXT)
+    msg.is_remote_frame = rtr = bool(flags & F_RTR)
+    msg.is_error_frame = bool(flags & F_ERR)
+    msg.channel = channel
+    msg.is_fd = bool(flags & F_FD)
+    msg.is_rx = is_rx
+    msg.bitrate_switch = bool(flags & F_BRS)
+    msg.error_state_indicator = bool(flags & F_ESI)
+    msg.data = bytearray() if rtr else bytearray(data)
+    msg.dlc = dlc
+    return msg
+
+
+_Message = can.Message
+_new_message = can.Message.__new__
+
+
 class ExoVirtualBus(can.BusABC):
     """A client of an ``exovcan`` channel.
 
@@ -278,29 +305,12 @@ class ExoVirtualBus(can.BusABC):
         self._read_seq = end
         me, own, fd, channel = self._slot, self._own, self._fd, self._channel_name
         out = self._backlog
-        message = can.Message
         for sender, flags, arb, dlc, ts, data in entries:
             if sender == me and not own:
                 continue
             if flags & F_FD and not fd:
                 continue  # as SocketCAN: no FD frame to a socket that did not enable FD
-            out.append(
-                message(
-                    timestamp=ts,
-                    arbitration_id=arb,
-                    is_extended_id=bool(flags & F_EXT),
-                    is_remote_frame=bool(flags & F_RTR),
-                    is_error_frame=bool(flags & F_ERR),
-                    is_fd=bool(flags & F_FD),
-                    bitrate_switch=bool(flags & F_BRS),
-                    error_state_indicator=bool(flags & F_ESI),
-                    dlc=dlc,
-                    data=data,
-                    channel=channel,
-                    is_rx=sender != me,
-                    check=False,
-                )
-            )
+            out.append(received(flags, arb, dlc, ts, data, channel, sender != me))
         return True
 
     def _overrun(self, lost: int) -> None:
