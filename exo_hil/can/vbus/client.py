@@ -237,10 +237,16 @@ class ExoVirtualBus(can.BusABC):
         if self._sock is None or self._ring is None:
             raise can.CanOperationError("exovcan: bus is shut down")
         frames = []
+        flags_of, fd_ok = protocol.frame_flags, self._fd
+        n_fd_frames = 0
         for msg in msgs:
-            flags = protocol.frame_flags(msg)
-            if flags & F_FD and not self._fd:
-                raise can.CanOperationError("exovcan: CAN FD frame on a bus opened with fd=False")
+            flags = flags_of(msg)
+            if flags & F_FD:
+                if not fd_ok:
+                    raise can.CanOperationError(
+                        "exovcan: CAN FD frame on a bus opened with fd=False"
+                    )
+                n_fd_frames += 1
             frames.append(
                 (flags, msg.arbitration_id, msg.dlc, msg.timestamp or time.time(), bytes(msg.data))
             )
@@ -253,7 +259,7 @@ class ExoVirtualBus(can.BusABC):
                 self._refresh(ring, gen)
             if mode != MODE_BROKER:
                 n_classic, n_fd = self._receivers
-                delivered = sum(n_fd if f[0] & F_FD else n_classic for f in frames)
+                delivered = n_fd * n_fd_frames + n_classic * (len(frames) - n_fd_frames)
                 ring.append(frames, self._slot, delivered, True)
                 # under the lock: a member that sets its waiting byte after this looks
                 # at the write sequence after it too (see ring's module docstring)

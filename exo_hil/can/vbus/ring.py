@@ -73,6 +73,8 @@ SLOT_SIZE = 64
 WAITING_AT = 3
 MAX_MEMBERS = 64
 #: sender slot (NO_SENDER if none), flags, DLC, payload length, arbitration id, timestamp
+#: the flags a frame's length on the wire depends on (the key of Ring.cost's cache)
+_COST_FLAGS = F_FD | F_BRS | F_EXT
 ENTRY = struct.Struct("<BBBBId")
 ENTRY_SIZE = ENTRY.size + 64
 NO_SENDER = 0xFF
@@ -209,7 +211,7 @@ class Ring:
     # -- frames ---------------------------------------------------------------------
     def cost(self, flags: int, length: int, bitrate: int, data_bitrate: int) -> tuple[int, float]:
         """(bits, seconds) of a frame, worst case (as the broker's statistics), cached."""
-        key = (flags & (F_FD | F_BRS | F_EXT), length, bitrate, data_bitrate)
+        key = (flags & _COST_FLAGS, length, bitrate, data_bitrate)
         hit = self._costs.get(key)
         if hit is None:
             fd = bool(flags & F_FD)
@@ -234,27 +236,31 @@ class Ring:
         seq: int = _SEQ.unpack_from(mm, _SEQ_AT)[0]
         pack = ENTRY.pack_into
         at = ENTRIES_AT
+        _, _, rate, data_rate = _GEN_MODE.unpack_from(mm, _GEN_AT)
+        costs, cost = self._costs, self.cost
+        new_bits = errors = 0
+        added = 0.0
         for flags, arb, dlc, ts, data in frames:
             off = at + (seq % CAPACITY) * ENTRY_SIZE
             n = len(data)
             pack(mm, off, sender, flags, dlc, n, arb, ts)
             mm[off + 16 : off + 16 + n] = data
             seq += 1
+            if account:  # (cost's cache, looked up here: a call less a frame)
+                hit = costs.get((flags & _COST_FLAGS, n, rate, data_rate))
+                b, d = hit if hit is not None else cost(flags, n, rate, data_rate)
+                new_bits += b
+                added += d
+                if flags & F_ERR:
+                    errors += 1
         # one 8-byte copy: struct's pack_into zeroes its field before filling it in,
         # and a reader (who takes no lock) must never see that transient zero
         mm[_SEQ_AT : _SEQ_AT + 8] = _SEQ.pack(seq)
         n_frames, n_err, bits, busy, n_del, t0 = _STATS.unpack_from(mm, _STATS_AT)
         if account:
-            _, _, rate, data_rate = _GEN_MODE.unpack_from(mm, _GEN_AT)
-            cost = self.cost
-            added = 0.0
-            for flags, _arb, _dlc, _ts, data in frames:
-                b, d = cost(flags, len(data), rate, data_rate)
-                bits += b
-                added += d
-                if flags & F_ERR:
-                    n_err += 1
             n_frames += len(frames)
+            n_err += errors
+            bits += new_bits
             busy += added
             self._bucket(added)
         _STATS.pack_into(mm, _STATS_AT, n_frames, n_err, bits, busy, n_del + delivered, t0)
