@@ -290,27 +290,13 @@ def received_rows(clock: Callable[[], float] = time.perf_counter) -> tuple[float
     """(keyword constructor, :func:`~exo_hil.can.vbus.client.received`) µs per frame:
     how the receiving side of ``exovcan`` makes a ``can.Message`` of a ring entry (a
     24-byte CAN FD status)."""
-    from exo_hil.can.vbus.client import received
-    from exo_hil.can.vbus.protocol import F_BRS, F_ERR, F_ESI, F_EXT, F_FD, F_RTR
+    from exo_hil.can.vbus.client import received, received_reference
+    from exo_hil.can.vbus.protocol import F_BRS, F_FD
 
     flags, data = F_FD | F_BRS, bytes(range(24))
 
     def keywords() -> can.Message:
-        return can.Message(
-            timestamp=1.0,
-            arbitration_id=0x181,
-            is_extended_id=bool(flags & F_EXT),
-            is_remote_frame=bool(flags & F_RTR),
-            is_error_frame=bool(flags & F_ERR),
-            is_fd=bool(flags & F_FD),
-            bitrate_switch=bool(flags & F_BRS),
-            error_state_indicator=bool(flags & F_ESI),
-            dlc=14,
-            data=data,
-            channel="vcan0",
-            is_rx=True,
-            check=False,
-        )
+        return received_reference(flags, 0x181, 14, 1.0, data, "vcan0", True)
 
     def fast() -> can.Message:
         return received(flags, 0x181, 14, 1.0, data, "vcan0", True)

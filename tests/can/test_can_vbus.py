@@ -575,24 +575,9 @@ def test_property_a_received_frame_is_python_cans_message_slot_for_slot(
 ) -> None:
     """The ring's frames become ``can.Message`` without its keyword call: every slot
     python-can has (a new one in an upgrade fails this) holds what its constructor sets."""
-    from exo_hil.can.vbus.client import received
-    from exo_hil.can.vbus.protocol import F_BRS, F_ERR, F_ESI, F_EXT, F_FD, F_RTR
+    from exo_hil.can.vbus.client import received, received_reference
 
-    want = can.Message(
-        timestamp=ts,
-        arbitration_id=arb,
-        is_extended_id=bool(flags & F_EXT),
-        is_remote_frame=bool(flags & F_RTR),
-        is_error_frame=bool(flags & F_ERR),
-        is_fd=bool(flags & F_FD),
-        bitrate_switch=bool(flags & F_BRS),
-        error_state_indicator=bool(flags & F_ESI),
-        dlc=dlc,
-        data=data,
-        channel=channel,
-        is_rx=is_rx,
-        check=False,
-    )
+    want = received_reference(flags, arb, dlc, ts, data, channel, is_rx)
     got = received(flags, arb, dlc, ts, data, channel, is_rx)
     slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
     assert {s: getattr(got, s) for s in slots} == {s: getattr(want, s) for s in slots}

@@ -37,10 +37,10 @@ _fifo_ids = itertools.count()
 def received(
     flags: int, arb: int, dlc: int, ts: float, data: bytes, channel: str, is_rx: bool
 ) -> can.Message:
-    """The ``can.Message`` of a frame read from the ring: what ``can.Message(timestamp=ts,
-    arbitration_id=arb, …, dlc=dlc, data=data, channel=channel, is_rx=is_rx,
-    check=False)`` makes, slot for slot, without its keyword call (0.4 against 1.2 µs
-    a frame; ``tests/can/test_can_vbus.py`` holds the two equal)."""
+    """The ``can.Message`` of a frame read from the ring: what python-can's constructor
+    makes of it (:func:`received_reference`), slot for slot, without its keyword call
+    (0.60 against 1.46 µs a frame, ``tools/bench_can.py``; ``tests/can/test_can_vbus.py``
+    holds the two equal)."""
     msg = _new_message(_Message)
     msg.timestamp = ts
     msg.arbitration_id = arb
@@ -55,6 +55,27 @@ def received(
     msg.data = bytearray() if rtr else bytearray(data)
     msg.dlc = dlc
     return msg
+
+
+def received_reference(
+    flags: int, arb: int, dlc: int, ts: float, data: bytes, channel: str, is_rx: bool
+) -> can.Message:
+    """:func:`received` through python-can's own constructor (its reference)."""
+    return can.Message(
+        timestamp=ts,
+        arbitration_id=arb,
+        is_extended_id=bool(flags & F_EXT),
+        is_remote_frame=bool(flags & F_RTR),
+        is_error_frame=bool(flags & F_ERR),
+        is_fd=bool(flags & F_FD),
+        bitrate_switch=bool(flags & F_BRS),
+        error_state_indicator=bool(flags & F_ESI),
+        dlc=dlc,
+        data=data,
+        channel=channel,
+        is_rx=is_rx,
+        check=False,
+    )
 
 
 _Message = can.Message
