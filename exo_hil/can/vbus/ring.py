@@ -72,9 +72,9 @@ SLOT_SIZE = 64
 #: offset of the waiting byte in a slot
 WAITING_AT = 3
 MAX_MEMBERS = 64
-#: sender slot (NO_SENDER if none), flags, DLC, payload length, arbitration id, timestamp
 #: the flags a frame's length on the wire depends on (the key of Ring.cost's cache)
 _COST_FLAGS = F_FD | F_BRS | F_EXT
+#: sender slot (NO_SENDER if none), flags, DLC, payload length, arbitration id, timestamp
 ENTRY = struct.Struct("<BBBBId")
 ENTRY_SIZE = ENTRY.size + 64
 NO_SENDER = 0xFF
