@@ -30,6 +30,7 @@ from exo_hil.report.analysis import (
     log_codec,
     log_config,
     read_for_analysis,
+    read_for_report,
 )
 from exo_hil.report.frames import BatchDecode, audit_key, frame_audit
 from exo_hil.runtime.session import SessionResult
@@ -223,6 +224,38 @@ def _bits_of(audit: Any) -> Any:
     return {
         k: [v.tobytes() for v in x] if isinstance(x, list) else x for k, x in vars(audit).items()
     }
+
+
+def _outcome(analyse: Any) -> tuple[str, Any]:
+    try:
+        return "analysis", _facts(analyse())
+    except Exception as err:  # the error itself is the outcome to compare
+        return "error", f"{type(err).__name__}: {err}"
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    cut=st.one_of(st.none(), st.floats(0.0, 1.0)),
+    flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(0, 7)), max_size=12),
+)
+def test_property_a_damaged_log_gets_the_same_report_audited_as_read(
+    logs: dict[str, Path],
+    tmp_path_factory: pytest.TempPathFactory,
+    cut: float | None,
+    flips: list[tuple[float, int]],
+) -> None:
+    """Any log, cut anywhere and with bits flipped anywhere (its config, DBC, chunks,
+    summary): the report's read finds what a kept read finds, or fails with the same
+    one-line error."""
+    data = bytearray(logs["complete"].read_bytes())
+    for at, bit in flips:  # (at**3: most flips near the head, where config and DBC are)
+        data[int(at**3 * (len(data) - 1))] ^= 1 << bit
+    if cut is not None:
+        data = data[: int(cut * len(data))]
+    path = tmp_path_factory.mktemp("damaged") / "log.mcap"
+    path.write_bytes(bytes(data))
+    kept = _outcome(lambda: analyze(read_log(path)))
+    assert _outcome(lambda: analyze(read_for_report(path), keep_frames=False)) == kept
 
 
 def test_a_log_without_its_config_keeps_the_frames_for_the_analysis(
