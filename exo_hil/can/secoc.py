@@ -157,14 +157,12 @@ class Authenticator:
             fid: codec.mac_span(fid) for fid in codec.authenticated_ids
         }
         self._crc = {fid: codec.crc_function(fid) for fid in self._spans}
-        #: the session key the frame MACs are under (none yet: a zero key, which no
-        #: drive's session has), and an HMAC keyed with it that each MAC copies
-        self._ks = b"\0" * 32
-        self._keyed = keyed_hmac(self._ks)
+        #: an HMAC keyed with the session key the frame MACs are under, which each MAC
+        #: copies (none yet: a zero key, which no drive's session has)
+        self._keyed = keyed_hmac(b"\0" * 32)
         self.session_nonce: int | None = None
 
     def _use_session_key(self, ks: bytes) -> None:
-        self._ks = ks
         self._keyed = keyed_hmac(ks)
 
     def _mac(self, frame_id: int, freshness: int, data: bytes | bytearray) -> bytes:

@@ -384,13 +384,14 @@ class AuditReader:
             return
         if not isinstance(codec, Codec):  # a drive profile's codec: frame by frame
             return
+        decoders = {}
         for fid in codec.frame_ids:
             try:
-                codec.column_decoder(fid)
+                decoders[fid] = codec.column_decoder(fid)
             except ValueError:  # a layout the batch decoder does not take
                 return
         self.nodes = list(cfg.robot.node_ids)
-        self.decode = BatchDecode(codec, self.nodes)
+        self.decode = BatchDecode(codec, self.nodes, decoders)
 
     def feed(self, messages: Packed) -> None:
         """Decode one batch of ``/can`` messages, and audit its frames."""

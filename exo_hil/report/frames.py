@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 from array import array
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -258,11 +258,15 @@ class BatchDecode:
     row numbers in the log, so the audit is the same however the log was cut into
     blocks."""
 
-    def __init__(self, codec: Codec, nodes: list[int]) -> None:
+    def __init__(
+        self, codec: Codec, nodes: list[int], decoders: Mapping[int, Any] | None = None
+    ) -> None:
         self.codec = codec
         self.index = {node: i for i, node in enumerate(nodes)}
         self.cmd, self.status = _Parts(len(nodes)), _Parts(len(nodes))
-        self.decoders: dict[int, Any] = {}  # frame id -> its batch decoder, None: no id
+        #: frame id -> its batch decoder (None: not the DBC's), built as ids show up
+        #: unless given
+        self.decoders: dict[int, Any] = dict(decoders or {})
         self.total = self.decoded = self.invalid = self.n_cmd = self.n_status = 0
 
     def add(self, frames: can_channel.CanColumns) -> bool:

@@ -73,7 +73,7 @@ def test_property_frame_mac_is_its_definition(
     if backend == "python wrapper":
 
         def use_wrapper(ks: bytes) -> None:
-            sealer._ks, sealer._keyed = ks, hmac.new(ks, digestmod="sha256")
+            sealer._keyed = hmac.new(ks, digestmod="sha256")
 
         sealer._use_session_key = use_wrapper  # type: ignore[method-assign]
     ks = session_key(KEY, sealer.new_session())

@@ -93,7 +93,7 @@ class Probe:
             sealer = self.sealer
             if key is not None:
                 sealer = Sealer(self.codec, key)
-                sealer._ks = key  # a forger's session key: it does not know the real one
+                sealer._use_session_key(key)  # a forger's: it does not know the real one
             for f in frames:
                 sealer.seal(f, fresh)
         for f in frames:
